@@ -1,0 +1,178 @@
+"""Test profiles: TOML data, validated here. Errors name the file and the field."""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+class ProfileError(ValueError):
+    """A profile that cannot be used; the message names the file and the field."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RunSection(_Section):
+    name: str
+    description: str = ""
+    duration_s: float = Field(gt=0)
+    start_met: int = Field(default=10_000, ge=0)
+    seed: int = 1
+
+
+class ScoringSection(_Section):
+    warmup_s: float = Field(default=0.0, ge=0)
+
+
+class ImuClockSection(_Section):
+    rate_error_ppm: float = -50.0          # negative: IMU slow, 99-message seconds come first
+    wander_ppm: float = 0.5                # amplitude of the thermal wander of the rate
+    wander_period_s: float = Field(default=10_800.0, gt=0)
+    wander_phase_deg: float = 0.0
+    initial_phase_s: float = Field(default=0.0045, ge=0, lt=0.01)  # first sample after start_met
+    initial_count: int = Field(default=0, ge=0)   # IMU count of the first sample
+    latency_s: float = Field(default=0.0005, ge=0)
+    put_jitter_s: float = Field(default=1.1e-4, ge=0)   # mean of the exponential put delay
+    put_jitter_max_s: float = Field(default=0.004, ge=0, lt=0.009)
+
+
+class BusSection(_Section):
+    pull_jitter_s: float = Field(default=2.0e-5, ge=0)   # 1-sigma, Gaussian
+    first_pull_delay_s: float = Field(default=0.0008, ge=0, lt=0.005)
+    met_resolution_s: float = Field(default=1.0e-6, ge=0)  # MET as the flight computer reads it
+
+
+class Segment(_Section):
+    duration_s: float = Field(gt=0)
+    rate_deg_s: Vec3
+
+
+class MotionSection(_Section):
+    initial_attitude: Vec4 = (0.0, 0.0, 0.0, 1.0)
+    segments: tuple[Segment, ...] = (Segment(duration_s=1e9, rate_deg_s=(0.0, 360.0 / 12_600.0, 0.0)),)
+
+
+class GyroFailure(_Section):
+    gyro: Literal["A", "B", "C", "D"]
+    at_s: float = Field(ge=0)               # seconds after start
+    mode: Literal["dead", "stuck", "noisy"]
+    noise_factor: float = Field(default=100.0, gt=0)   # for "noisy": ARW multiplied by this
+
+
+class GyroSection(_Section):
+    bias_deg_h: Vec4 = (0.55, -0.043, 0.04, -0.033)            # Table 8, Sept 2004
+    scale_factor_ppm: Vec4 = (209.11, 357.1, 480.35, 303.6)   # Table 9, Sept 2004
+    asym_scale_factor_ppm: Vec4 = (5.0, -3.0, 4.0, -6.0)
+    misalignment_arcsec: tuple[tuple[float, float], ...] = ((480, -272), (438, 308), (839, 266), (839, -302))
+    arw_deg_rt_h: float = Field(default=0.0003, ge=0)
+    brw_deg_h_rt_h: float = Field(default=0.0005, ge=0)
+    counter_start: Vec4 = (0.0, 0.0, 0.0, 0.0)   # power-up counter values, counts
+    failures: tuple[GyroFailure, ...] = ()
+    ppsm: Literal["A", "B"] = "A"
+
+
+class AccelSection(_Section):
+    bias_ug: Vec4 = (40.0, -25.0, 30.0, -15.0)
+    scale_factor_ppm: Vec4 = (150.0, -120.0, 90.0, -60.0)
+    noise_ug_rt_hz: float = Field(default=30.0, ge=0)
+    specific_force_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    counter_start: Vec4 = (0.0, 0.0, 0.0, 0.0)
+
+
+class TrackerSection(_Section):
+    enabled: bool = True
+    noise_cross_arcsec: float = Field(default=4.5, ge=0)    # 1-sigma about each cross-boresight axis
+    noise_about_arcsec: float = Field(default=41.0, ge=0)   # 1-sigma about the boresight
+    latency_s: float = Field(default=0.1, ge=0, lt=0.5)
+    misalignment_arcsec: Vec3 = (0.0, 0.0, 0.0)            # true - nominal, in tracker axes
+    cov_lsb_rad2: Vec3 = (1.0e-9, 1.0e-9, 1.0e-9)          # covariance quantisation step per term
+    cov_bias_rad2: Vec3 = (0.0, 0.0, 0.0)                  # offset subtracted before quantising
+    reported_sigma_scale: float = Field(default=1.0, gt=0)  # tracker's own sigma vs. its true noise
+    reported_sigma_spread: float = Field(default=0.0, ge=0)  # relative 1-sigma of that estimate
+    outages: tuple[tuple[float, float], ...] = ()          # [start_s, end_s) after start: invalid
+
+
+class TrackersSection(_Section):
+    ast1: TrackerSection = TrackerSection()
+    ast2: TrackerSection = TrackerSection(enabled=False, misalignment_arcsec=(1333.4, -640.9, -428.3))
+
+
+class FaultsSection(_Section):
+    """Faults injected into downlink data frames (never into SYNC/STOP: the lockstep channel)."""
+    corrupt_probability: float = Field(default=0.0, ge=0, le=1)
+    drop_probability: float = Field(default=0.0, ge=0, le=1)
+    duplicate_probability: float = Field(default=0.0, ge=0, le=1)
+    garbage_probability: float = Field(default=0.0, ge=0, le=1)   # serial: junk bytes before a frame
+
+
+class Criterion(_Section):
+    metric: str
+    max: float | None = None
+    min: float | None = None
+    name: str | None = None
+
+    @model_validator(mode="after")
+    def _one_limit(self):
+        if (self.max is None) == (self.min is None):
+            raise ValueError("give exactly one of 'max' or 'min'")
+        return self
+
+    @property
+    def label(self) -> str:
+        return self.name or f"{self.metric} {'<=' if self.max is not None else '>='} {self.limit:g}"
+
+    @property
+    def limit(self) -> float:
+        return self.max if self.max is not None else self.min
+
+    def passes(self, value: float) -> bool:
+        return value <= self.max if self.max is not None else value >= self.min
+
+
+class Profile(_Section):
+    run: RunSection
+    scoring: ScoringSection = ScoringSection()
+    imu_clock: ImuClockSection = ImuClockSection()
+    bus: BusSection = BusSection()
+    motion: MotionSection = MotionSection()
+    gyros: GyroSection = GyroSection()
+    accels: AccelSection = AccelSection()
+    trackers: TrackersSection = TrackersSection()
+    faults: FaultsSection = FaultsSection()
+    fsw_params: dict[str, float | list[float]] = {}
+    criteria: tuple[Criterion, ...] = ()
+    source: str = ""   # the TOML text, kept for the record
+    path: str = ""
+
+
+def parse_profile(text: str, path: str = "<string>") -> Profile:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ProfileError(f"{path}: not valid TOML: {err}") from None
+    for reserved in ("source", "path"):
+        if reserved in data:
+            raise ProfileError(f"{path}: field '{reserved}' is reserved")
+    try:
+        return Profile(**data, source=text, path=path)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise ProfileError(f"{path}: field '{where}': {first['msg']}"
+                           + (f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else "")) from None
+
+
+def load_profile(path: str | Path) -> Profile:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ProfileError(f"{path}: cannot read: {err.strerror}") from None
+    return parse_profile(text, str(path))

@@ -1,0 +1,52 @@
+"""Nominal sensor geometry, shared by the emulators (truth) and the FSW (flight parameters).
+
+Frames: body B is the spacecraft frame (sunshade on -Y). The S-SIRU frame is aligned with B.
+Quaternions are scalar last [x, y, z, w], Hamilton product, and represent attitude the way
+scipy.spatial.transform.Rotation does: R(q_BI) maps body components to inertial ones
+(v_I = R v_B). Kinematics: q(t + dt) = q(t) * exp(omega_B dt). With that, the paper's
+q_err = conj(q_ast1) * q_ast2 is the AST2-relative misalignment in body coordinates.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+GYRO_NAMES = ("A", "B", "C", "D")
+
+# Four HRGs on a symmetric pyramid about body +Y (the spin axis of Earth-acquisition mode):
+# each input axis is tilted 54.7356 deg (the "magic" angle, so that any three of them are
+# well conditioned) from +Y, at azimuths 45, 135, 225, 315 deg in the X-Z plane.
+_TILT = np.arccos(1.0 / np.sqrt(3.0))
+_AZIMUTHS = np.radians([45.0, 135.0, 225.0, 315.0])
+GYRO_AXES = np.column_stack([
+    np.sin(_TILT) * np.cos(_AZIMUTHS),
+    np.full(4, np.cos(_TILT)),
+    np.sin(_TILT) * np.sin(_AZIMUTHS),
+])  # (4, 3): row i is gyro i's input axis in body coordinates
+ACCEL_AXES = GYRO_AXES.copy()  # the QA3000s share the gyro pyramid
+
+
+def gyro_error_axes(axes: np.ndarray = GYRO_AXES) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors u, v normal to each input axis: misalignment du, dv tilts the axis along them."""
+    ref = np.array([0.0, 1.0, 0.0])
+    u = np.cross(ref, axes)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(axes, u)
+    return u, v
+
+
+def rates_from_gyros(gyro_rates: np.ndarray, valid: np.ndarray | None = None,
+                     axes: np.ndarray = GYRO_AXES) -> np.ndarray:
+    """Least-squares body rate from gyro-axis rates, using only the valid gyros (>= 3 needed)."""
+    use = np.ones(len(axes), bool) if valid is None else np.asarray(valid, bool)
+    if use.sum() < 3:
+        raise ValueError(f"{use.sum()} valid gyros: at least 3 are needed for a body rate")
+    return np.linalg.lstsq(axes[use], np.asarray(gyro_rates)[..., use].T, rcond=None)[0].T
+
+
+# Nominal optical alignments: tracker frame T (boresight +Z_T) in body coordinates.
+# AST1 looks along body +Z, AST2 along body +X; both are normal to the Sun line (-Y).
+TRACKER_ALIGNMENTS = {
+    "ast1": Rotation.identity(),
+    "ast2": Rotation.from_euler("y", 90.0, degrees=True),
+}

@@ -1,0 +1,284 @@
+"""The bench's message catalogue: one layout table per message, one struct codec for all.
+
+Every message is little-endian and ends with a CRC-16/CCITT-FALSE (init 0xFFFF) over the
+bytes before it, so corruption is caught end to end whatever the link framing does.
+The same tables generate the DBC file (icd/dbc.py) and are described in docs/ICD.md.
+"""
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+# --- S-SIRU constants (documented in docs/ICD.md) ---------------------------------------
+IMU_COUNTS_PER_S = 250_000          # time-tag clock
+IMU_COUNTS_PER_MESSAGE = 2_500      # one message every 10 ms of IMU time
+TIME_TAG_MODULUS = 1 << 16          # 16-bit time tag wraps every 0.262144 s
+COUNTER_MODULUS = 1 << 16           # gyro-angle and dV counters are 16-bit and wrap
+GYRO_LSB_RAD = 0.05 / 206_264.806   # 0.05 arcsec per count: wraps every 0.91 deg
+ACCEL_LSB_M_S = 1.0e-5              # 10 um/s per count: wraps every 0.655 m/s
+QUATERNION_LSB = 1.0 / (1 << 30)    # tracker quaternion components, signed 32-bit
+IMU_NOMINAL_LATENCY_S = 0.0005      # sample -> put, nominal (the put jitter adds to it)
+TRACKER_NOMINAL_LATENCY_S = 0.1     # measurement epoch -> time tag
+READY_SECOND = 0xFFFF_FFFF          # ACK.second value that announces a started FSW
+
+# IMU status bits
+GYRO_VALID_BITS = (0x01, 0x02, 0x04, 0x08)      # gyro A..D
+ACCEL_VALID_BITS = (0x10, 0x20, 0x40, 0x80)     # accelerometer A..D
+MODE_PPSM_B = 0x01                              # 0: PPSM A powers the IMU, 1: PPSM B
+MODE_BIT_OK = 0x02                              # built-in test passed
+
+# tracker status bits
+TRACKER_VALID = 0x01
+
+# FSW_SAMPLE flag bits
+SAMPLE_NEW = 0x01        # the pull delivered a message not seen before
+SAMPLE_STALE = 0x02      # the pull repeated the previous message
+SAMPLE_SKIPPED = 0x04    # at least one message was missed before this one (n_skipped says how many)
+SAMPLE_REJECTED = 0x08   # the FSW's own checks rejected this sample
+SAMPLE_RATE_VALID = 0x10  # rate[] holds a rate
+SAMPLE_TAG_VALID = 0x20   # time_tag holds a time tag
+
+
+class CorruptMessage(ValueError):
+    """A message whose length, CRC or identifier does not check."""
+
+
+def crc16(data: bytes) -> int:
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a layout: struct code, repeat count, physical scale and unit (for the DBC)."""
+    name: str
+    code: str
+    count: int = 1
+    scale: float = 1.0
+    unit: str = ""
+    doc: str = ""
+
+
+class Message:
+    """Base of all messages: subclasses declare NAME, CAN_ID and LAYOUT (a tuple of Field)."""
+    NAME: ClassVar[str]
+    CAN_ID: ClassVar[int]
+    LAYOUT: ClassVar[tuple[Field, ...]]
+    _struct: ClassVar[struct.Struct]
+    _values: ClassVar[tuple[Field, ...]]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "LAYOUT" in cls.__dict__:
+            codes = "".join(f.code if f.code.endswith(("s", "x")) else f.code * f.count for f in cls.LAYOUT)
+            cls._struct = struct.Struct("<" + codes + "H")
+            cls._values = tuple(f for f in cls.LAYOUT if f.code != "x")
+
+    @classmethod
+    def size(cls) -> int:
+        """Encoded length in bytes, CRC included."""
+        return cls._struct.size
+
+    def encode(self) -> bytes:
+        flat: list = []
+        for f in self._values:
+            value = getattr(self, f.name)
+            if f.count > 1:
+                flat.extend(value)
+            else:
+                flat.append(value)
+        body = self._struct.pack(*flat, 0)[:-2]
+        return body + struct.pack("<H", crc16(body))
+
+    @classmethod
+    def decode(cls, data: bytes):
+        if len(data) != cls.size():
+            raise CorruptMessage(f"{cls.NAME}: {len(data)} bytes, expected {cls.size()}")
+        crc = int.from_bytes(data[-2:], "little")
+        if crc16(data[:-2]) != crc:
+            raise CorruptMessage(f"{cls.NAME}: CRC {crc:#06x} != {crc16(data[:-2]):#06x}")
+        flat = cls._struct.unpack(data)[:-1]
+        values, i = [], 0
+        for f in cls._values:
+            if f.count > 1:
+                values.append(tuple(flat[i:i + f.count]))
+            else:
+                values.append(flat[i])
+            i += f.count
+        return cls(*values)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+# --- device messages ------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class ImuMessage(Message):
+    """What the S-SIRU puts in its output buffer every 2,500 counts of its own clock."""
+    seq: int
+    status: int
+    mode: int
+    time_tag: int
+    gyro: tuple[int, int, int, int]
+    accel: tuple[int, int, int, int]
+
+    NAME = "SSIRU_IMU"
+    CAN_ID = 0x0F0   # never sent alone: carried inside IMU_PULL
+    LAYOUT = (
+        Field("seq", "B", doc="rolling message counter, +1 per put"),
+        Field("status", "B", doc="bits 0-3 gyro A-D valid, bits 4-7 accelerometer A-D valid"),
+        Field("mode", "B", doc="bit 0 PPSM B (0 = PPSM A), bit 1 built-in test passed"),
+        Field("spare", "x"),
+        Field("time_tag", "H", unit="count", doc="IMU clock at sampling, 250,000 counts/s, mod 65,536"),
+        Field("gyro", "H", 4, GYRO_LSB_RAD, "rad", "accumulated angle counters A-D, mod 65,536"),
+        Field("accel", "H", 4, ACCEL_LSB_M_S, "m/s", "accumulated dV counters A-D, mod 65,536"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ImuPull(Message):
+    """The bus controller's read of the IMU buffer at one minor-frame pull, with its MET."""
+    pull_seq: int
+    met: float
+    imu: bytes
+
+    NAME = "IMU_PULL"
+    CAN_ID = 0x100
+    LAYOUT = (
+        Field("pull_seq", "I", doc="pull counter since the start of the run"),
+        Field("met", "d", unit="s", doc="spacecraft clock (MET) at the pull"),
+        Field("imu", "24s", doc="the S-SIRU message read from the buffer, as the IMU put it"),
+    )
+
+    @property
+    def imu_message(self) -> ImuMessage:
+        return ImuMessage.decode(self.imu)
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerMessage(Message):
+    """A-STR attitude: inertial-to-body quaternion (nominal optical alignment applied)."""
+    seq: int
+    status: int
+    tag_met: float
+    q: tuple[int, int, int, int]
+    cov: tuple[int, int, int]
+
+    NAME = "AST"
+    CAN_ID = 0x110   # AST1; AST2 is CAN_ID + 1 (see TRACKER_CAN_IDS)
+    LAYOUT = (
+        Field("seq", "B", doc="rolling message counter"),
+        Field("status", "B", doc="bit 0 valid"),
+        Field("tag_met", "d", unit="s", doc="tracker time tag (MET); the measurement epoch is earlier by the latency"),
+        Field("q", "i", 4, QUATERNION_LSB, "", "quaternion x, y, z, w (scalar last, Hamilton)"),
+        Field("cov", "H", 3, 1.0, "count", "covariance diagonal x, y, z in tracker axes, raw counts"),
+    )
+
+
+TRACKER_CAN_IDS = {"ast1": 0x110, "ast2": 0x111}
+
+
+# --- harness control ------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class Sync(Message):
+    """End of a major frame: the FSW runs its 1 Hz path, publishes, then answers ACK."""
+    second: int
+    NAME = "SYNC"
+    CAN_ID = 0x7F0
+    LAYOUT = (Field("second", "I", doc="the major frame (integer MET second) that just ended"),)
+
+
+@dataclass(frozen=True, slots=True)
+class Stop(Message):
+    """End of the run: the FSW answers ACK(second) and exits 0."""
+    second: int
+    NAME = "STOP"
+    CAN_ID = 0x7F3
+    LAYOUT = (Field("second", "I", doc="last major frame of the run"),)
+
+
+# --- FSW outputs ----------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class Ack(Message):
+    """The FSW has published everything for this second (or, with READY_SECOND, has started)."""
+    second: int
+    NAME = "ACK"
+    CAN_ID = 0x7F1
+    LAYOUT = (Field("second", "I", doc="major frame acknowledged; 0xFFFFFFFF = FSW ready"),)
+
+
+@dataclass(frozen=True, slots=True)
+class Hello(Message):
+    """Sent once by the FSW right after it opens the link: who it is."""
+    name: bytes
+    NAME = "HELLO"
+    CAN_ID = 0x7F2
+    LAYOUT = (Field("name", "24s", doc="FSW name and version, ASCII, NUL padded"),)
+
+
+@dataclass(frozen=True, slots=True)
+class FswSample(Message):
+    """One per pull: the 50 Hz path's rate and the time tag of the message that pull read."""
+    pull_seq: int
+    flags: int
+    n_skipped: int
+    time_tag: float
+    dt: float
+    rate: tuple[float, float, float]
+
+    NAME = "FSW_SAMPLE"
+    CAN_ID = 0x200
+    LAYOUT = (
+        Field("pull_seq", "I", doc="pull this sample answers"),
+        Field("flags", "B", doc="SAMPLE_* bits: new, stale, skipped, rejected, rate valid, tag valid"),
+        Field("n_skipped", "B", doc="messages missed before this one"),
+        Field("time_tag", "d", unit="s", doc="FSW's MET of the message's sampling instant"),
+        Field("dt", "f", unit="s", doc="time step the rate was computed over"),
+        Field("rate", "f", 3, 1.0, "rad/s", "body rate x, y, z"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FswSecond(Message):
+    """One per major frame: the 1 Hz path's view of the IMU interface."""
+    second: int
+    messages: int
+    status: int
+    stale: int
+    skipped: int
+    rejected: int
+    frames_corrupted: int
+    frames_lost: int
+    drift_ppm: float
+    drift_period: float
+
+    NAME = "FSW_SECOND"
+    CAN_ID = 0x210
+    LAYOUT = (
+        Field("second", "I", doc="major frame"),
+        Field("messages", "B", doc="IMU messages put during the second, from the time tags"),
+        Field("status", "B", doc="FSW status bits (FSW-specific, documented in docs/ICD.md)"),
+        Field("stale", "I", doc="stale pulls since start"),
+        Field("skipped", "I", doc="skipped messages since start"),
+        Field("rejected", "I", doc="samples rejected by the FSW's checks since start"),
+        Field("frames_corrupted", "I", doc="frames or messages that failed their checks since start"),
+        Field("frames_lost", "I", doc="pulls or tracker messages missing from the sequence since start"),
+        Field("drift_ppm", "f", unit="ppm", doc="estimated IMU clock rate error (NaN if none)"),
+        Field("drift_period", "f", unit="s", doc="estimated clock drift period (NaN if none)"),
+    )
+
+
+DOWNLINK = (ImuPull, TrackerMessage, Sync, Stop)
+UPLINK = (Ack, Hello, FswSample, FswSecond)
+ALL_MESSAGES = DOWNLINK + UPLINK
+
+
+def message_types_by_id() -> dict[int, type[Message]]:
+    """CAN id -> message class, with both tracker ids mapped to TrackerMessage."""
+    table = {cls.CAN_ID: cls for cls in ALL_MESSAGES}
+    table.update({can_id: TrackerMessage for can_id in TRACKER_CAN_IDS.values()})
+    return table

@@ -1,0 +1,37 @@
+"""Four QA3000 accelerometers on the gyro pyramid: dV counters at given sample instants.
+
+dV_i(t) = ((1 + sf_i) a_i.f + bias_i)(t - t_first) + velocity random walk (white acceleration
+noise); counter = floor(counter_start + dV / LSB) mod 65536 of the exact accumulated dV.
+"""
+from __future__ import annotations
+
+import numpy as np
+from icd.geometry import ACCEL_AXES
+from icd.messages import ACCEL_LSB_M_S
+
+G0 = 9.80665
+UG = 1e-6 * G0   # micro-g -> m/s^2
+
+
+class AccelModel:
+    def __init__(self, section, rng: np.random.Generator) -> None:
+        force = ACCEL_AXES @ np.asarray(section.specific_force_m_s2, float)
+        self.sensed = (1.0 + np.asarray(section.scale_factor_ppm, float) * 1e-6) * force \
+            + np.asarray(section.bias_ug, float) * UG                       # m/s^2 per axis
+        self.noise = section.noise_ug_rt_hz * UG                             # m/s^2/sqrt(Hz)
+        self.counter_start = np.asarray(section.counter_start, float)
+        self.rng = rng
+        self._t_first: float | None = None
+        self._t_prev: float | None = None
+        self._walk = np.zeros(4)
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """(n, 4) uint16 dV counters at sample instants t (increasing, continuing the last call)."""
+        t = np.asarray(t, float)
+        if self._t_first is None:
+            self._t_first = self._t_prev = float(t[0])
+        dt = np.diff(np.concatenate([[self._t_prev], t]))[:, None]
+        walk = self._walk + np.cumsum(self.noise * np.sqrt(dt) * self.rng.standard_normal((len(t), 4)), axis=0)
+        self._walk, self._t_prev = walk[-1], float(t[-1])
+        dv = self.sensed * (t - self._t_first)[:, None] + walk
+        return np.mod(np.floor(self.counter_start + dv / ACCEL_LSB_M_S), 65536).astype(np.uint16)

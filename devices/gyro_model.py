@@ -1,0 +1,106 @@
+"""Four HRG error models: what the S-SIRU's angle counters read at given sample instants.
+
+Sensed angle of gyro i (rad), with a'_i its true (misaligned) input axis:
+  (1 + sf_i) int a'_i.w dt + asf_i int |a'_i.w| dt + int b_i dt + ARW walk,
+b_i = bias + bias random walk. The counter is floor(counter_start + angle / LSB) of the exact
+accumulated angle, so the quantisation error never accumulates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from icd.geometry import GYRO_AXES, GYRO_NAMES, gyro_error_axes
+from icd.messages import GYRO_LSB_RAD
+
+from devices.motion import Motion
+
+ARCSEC = np.pi / (180.0 * 3600.0)
+DEG_H = np.pi / 180.0 / 3600.0          # deg/h -> rad/s
+
+
+def misaligned_axes(misalignment_arcsec, axes: np.ndarray = GYRO_AXES) -> np.ndarray:
+    """True input axes: nominal axes tilted by du along u and dv along v (rigid tilt, unit length)."""
+    u, v = gyro_error_axes(axes)
+    duv = np.asarray(misalignment_arcsec, float).reshape(len(axes), 2) * ARCSEC
+    tilted = axes + duv[:, :1] * u + duv[:, 1:] * v
+    return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class GyroFailureSpec:
+    gyro: int          # 0..3
+    met: float         # failure instant
+    mode: str          # "dead" | "stuck" | "noisy"
+    noise_factor: float = 100.0
+
+
+@dataclass
+class GyroSamples:
+    counts: np.ndarray      # (n, 4) uint16 counter values
+    valid: np.ndarray       # (n, 4) bool: the valid bit the S-SIRU reports
+    bias_deg_h: np.ndarray  # (n, 4) true bias (constant + random walk) at the samples
+
+
+class GyroModel:
+    def __init__(self, section, motion: Motion, rngs: list[np.random.Generator], start_met: float) -> None:
+        self.motion = motion
+        self.axes = misaligned_axes(section.misalignment_arcsec)
+        self.sf = np.asarray(section.scale_factor_ppm, float) * 1e-6
+        self.asf = np.asarray(section.asym_scale_factor_ppm, float) * 1e-6
+        self.arw = np.radians(section.arw_deg_rt_h) / 60.0                 # rad/sqrt(s)
+        self.brw = section.brw_deg_h_rt_h * DEG_H / 60.0                   # rad/s/sqrt(s)
+        self.counter_start = np.asarray(section.counter_start, float)
+        self.failures = [GyroFailureSpec(GYRO_NAMES.index(f.gyro), start_met + f.at_s, f.mode, f.noise_factor)
+                         for f in section.failures]
+        self.rngs = rngs
+        self._bias = np.asarray(section.bias_deg_h, float) * DEG_H       # rad/s, walks
+        self._t_prev: float | None = None
+        self._noise_angle = np.zeros(4)     # integral of bias + ARW walk since the first sample
+        self._ref: np.ndarray | None = None  # deterministic angle at the first sample
+        self._frozen = self.counter_start.copy()   # last count before a dead/stuck failure
+
+    def _deterministic(self, t: np.ndarray) -> np.ndarray:
+        signed = self.motion.axis_angle(t, self.axes)
+        absolute = self.motion.axis_angle(t, self.axes, absolute=True)
+        return (1.0 + self.sf) * signed + self.asf * absolute
+
+    def _arw_factor(self, t: np.ndarray) -> np.ndarray:
+        factor = np.ones((len(t), 4))
+        for f in self.failures:
+            if f.mode == "noisy":
+                factor[t >= f.met, f.gyro] *= f.noise_factor
+        return factor
+
+    def _noise(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bias (n,4) rad/s and accumulated bias + ARW angle (n,4) rad at the samples."""
+        t_prev = t[0] if self._t_prev is None else self._t_prev
+        dt = np.diff(np.concatenate([[t_prev], t]))[:, None]
+        draws = np.column_stack([g.standard_normal((len(t), 2)) for g in self.rngs]).reshape(len(t), 4, 2)
+        bias = self._bias + np.cumsum(self.brw * np.sqrt(dt) * draws[:, :, 1], axis=0)
+        prev_bias = np.vstack([self._bias, bias[:-1]])
+        step = 0.5 * (bias + prev_bias) * dt + self.arw * self._arw_factor(t) * np.sqrt(dt) * draws[:, :, 0]
+        angle = self._noise_angle + np.cumsum(step, axis=0)
+        self._bias, self._noise_angle, self._t_prev = bias[-1], angle[-1], float(t[-1])
+        return bias, angle
+
+    def sample(self, t: np.ndarray) -> GyroSamples:
+        """Counters at sample instants t (increasing, continuing the previous call's)."""
+        t = np.asarray(t, float)
+        det = self._deterministic(t)
+        if self._ref is None:
+            self._ref = det[0].copy()
+        bias, noise = self._noise(t)
+        counts = np.floor(self.counter_start + (det - self._ref + noise) / GYRO_LSB_RAD)
+        valid = np.ones((len(t), 4), bool)
+        for f in sorted(self.failures, key=lambda f: f.met):
+            if f.mode == "noisy":
+                continue
+            failed = t >= f.met
+            before = np.flatnonzero(~failed)
+            if before.size:
+                self._frozen[f.gyro] = counts[before[-1], f.gyro]
+            counts[failed, f.gyro] = self._frozen[f.gyro]
+            if f.mode == "dead":
+                valid[failed, f.gyro] = False
+        return GyroSamples(np.mod(counts, 65536).astype(np.uint16), valid, bias / DEG_H)

@@ -1,0 +1,99 @@
+"""The S-SIRU: its clock puts a message every 2,500 counts; gyro and accelerometer counters.
+
+Message m is sampled when the IMU count reaches initial_count + 2500 m (m = 0 at MET
+start_met + initial_phase_s; negative m is the pre-roll before start_met) and put in the output
+buffer latency + jitter later (one-sided: exponential delay, clipped). Generated in sequential
+batches; the RNG streams make the output independent of the batch sizes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from icd.messages import (ACCEL_VALID_BITS, GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S,
+                          MODE_BIT_OK, MODE_PPSM_B, TIME_TAG_MODULUS, ImuMessage)
+
+from devices.accel_model import AccelModel
+from devices.clock import ImuClock
+from devices.gyro_model import GyroModel
+from devices.imu_codec import encode_imu
+from devices.motion import Motion
+
+PRE_ROLL_MESSAGES = 100   # the IMU runs 1 s before start_met so every pull finds a message
+
+
+@dataclass
+class ImuBatch:
+    index: np.ndarray        # message index m
+    count: np.ndarray        # unwrapped IMU count at sampling
+    sample_met: np.ndarray
+    put_met: np.ndarray
+    gyro: np.ndarray         # (n, 4) uint16
+    accel: np.ndarray        # (n, 4) uint16
+    status: np.ndarray
+    mode: np.ndarray
+    seq: np.ndarray
+    bias_deg_h: np.ndarray   # (n, 4) true gyro bias at sampling
+    data: list[bytes]        # encoded ImuMessage per row
+
+    @property
+    def time_tag(self) -> np.ndarray:
+        return np.mod(self.count, TIME_TAG_MODULUS).astype(np.uint16)
+
+    @property
+    def imu_clock(self) -> np.ndarray:
+        return self.count / IMU_COUNTS_PER_S
+
+    def message(self, row: int) -> ImuMessage:
+        return ImuMessage.decode(self.data[row])
+
+
+def imu_clock_from_profile(section, start_met: float) -> ImuClock:
+    return ImuClock(t0=start_met + section.initial_phase_s, tau0=section.initial_count / IMU_COUNTS_PER_S,
+                    rate_error_ppm=section.rate_error_ppm, wander_ppm=section.wander_ppm,
+                    wander_period_s=section.wander_period_s, wander_phase_deg=section.wander_phase_deg)
+
+
+class Ssiru:
+    def __init__(self, profile, motion: Motion, seed: np.random.SeedSequence) -> None:
+        start = float(profile.run.start_met)
+        put_ss, accel_ss, *gyro_ss = seed.spawn(6)
+        self.section = profile.imu_clock
+        self.clock = imu_clock_from_profile(profile.imu_clock, start)
+        self.gyros = GyroModel(profile.gyros, motion, [np.random.default_rng(s) for s in gyro_ss], start)
+        self.accels = AccelModel(profile.accels, np.random.default_rng(accel_ss))
+        self._put_rng = np.random.default_rng(put_ss)
+        self._mode = (MODE_PPSM_B if profile.gyros.ppsm == "B" else 0)
+        self.first_index = -PRE_ROLL_MESSAGES
+        self.next_index = self.first_index
+
+    def sample_met(self, index: np.ndarray) -> np.ndarray:
+        """MET at which message `index` is sampled (exact inverse of the IMU clock)."""
+        return self.clock.t_of_elapsed(np.asarray(index, float) * (IMU_COUNTS_PER_MESSAGE / IMU_COUNTS_PER_S))
+
+    def _put_delay(self, n: int) -> np.ndarray:
+        s = self.section
+        jitter = self._put_rng.exponential(s.put_jitter_s, n) if s.put_jitter_s > 0 else np.zeros(n)
+        return s.latency_s + np.minimum(jitter, s.put_jitter_max_s)
+
+    def _status(self, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        status = valid @ np.array(GYRO_VALID_BITS) + sum(ACCEL_VALID_BITS)
+        mode = np.where(valid.all(axis=1), self._mode | MODE_BIT_OK, self._mode)  # BIT fails with a dead gyro
+        return status.astype(np.uint8), mode.astype(np.uint8)
+
+    def messages(self, first: int, count: int) -> ImuBatch:
+        """Messages first .. first + count - 1; batches must follow one another."""
+        if first != self.next_index:
+            raise ValueError(f"S-SIRU batches are sequential: expected message {self.next_index}, got {first}")
+        index = np.arange(first, first + count, dtype=np.int64)
+        sample = self.sample_met(index)
+        put = sample + self._put_delay(count)
+        gyro = self.gyros.sample(sample)
+        accel = self.accels.sample(sample)
+        status, mode = self._status(gyro.valid)
+        imu_count = self.section.initial_count + IMU_COUNTS_PER_MESSAGE * index
+        seq = np.mod(index, 256).astype(np.uint8)
+        data = encode_imu(seq, status, mode, np.mod(imu_count, TIME_TAG_MODULUS), gyro.counts, accel)
+        self.next_index = first + count
+        return ImuBatch(index, imu_count, sample, put, gyro.counts, accel, status, mode, seq,
+                        gyro.bias_deg_h, data)

@@ -1,0 +1,176 @@
+"""MESSENGER G&C Build 4.9 IMU processing (AAS 06-086, "IMU data processing changes for Build 4.9").
+
+50 Hz path: dt from the IMU time tags (rollover handled), rate = dTheta / dt; stale pulls are
+ignored, never rejected, and the accumulated angles have no gaps (a skip's dTheta spans 20 ms).
+
+The bench publishes at Sync, so the 50 Hz rates are computed in one batch per second.
+
+1 Hz path: absolute tags in the spacecraft frame (DriftModel below): a 99-message
+second after a long run of 100s (101 for a fast IMU) marks a burst start, where the put instants
+cross the pulls; the drift period t_CD is trended between burst starts, and between them the put
+offset is interpolated linearly (Eq. 1, sign corrected), stepping message to message with the IMU
+counts; the nominal latency is subtracted to get the sampling instant. Until t_CD is known the
+message is tagged at mid-window.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from icd.messages import (IMU_NOMINAL_LATENCY_S, SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED,
+                          SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull)
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, body_rates
+from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
+                                    SecondReport, fsw_params, main)
+
+MESSAGES_PER_S = 100
+MESSAGE_PERIOD_S = 0.01
+MIN_CLEAN_RUN_S = 30       # a burst start needs this many 100-message seconds before it
+PERIODS_TRENDED = 3        # t_CD = mean of the latest periods
+
+
+@dataclass(frozen=True)
+class BurstStart:
+    second: int            # the 99 (or 101) second
+    met: float             # its end, the major-frame boundary where the clock frames align
+    direction: int         # -1: IMU slow (99 first), +1: IMU fast (101 first)
+    offset: float          # put MET - IMU time of the message put at the boundary
+
+
+@dataclass
+class DriftModel:
+    """Burst starts, the trended drift period, and the put offset a(t) = put MET - IMU time."""
+    min_clean_run: int = MIN_CLEAN_RUN_S
+    clean_run: int = 0
+    starts: list[BurstStart] = field(default_factory=list)
+    periods: list[float] = field(default_factory=list)
+
+    def end_second(self, second: int, messages: int, last_imu_time: float) -> BurstStart | None:
+        """Feed one second's count and the IMU time of its last message; a new burst start or None."""
+        if messages == MESSAGES_PER_S:
+            self.clean_run += 1
+            return None
+        long_run, self.clean_run = self.clean_run >= self.min_clean_run, 0
+        if not long_run or abs(messages - MESSAGES_PER_S) != 1:
+            return None
+        direction = -1 if messages < MESSAGES_PER_S else 1
+        # slow: the message just missed at the boundary is the next one; fast: the extra one read
+        at_boundary = last_imu_time + (MESSAGE_PERIOD_S if direction < 0 else 0.0)
+        return self._add(BurstStart(second, second + 1.0, direction, second + 1.0 - at_boundary))
+
+    def _add(self, start: BurstStart) -> BurstStart | None:
+        if self.starts:
+            elapsed = start.met - self.starts[-1].met
+            # a burst start lost to a link outage shows as a period twice as long
+            cycles = round(elapsed / self.drift_period) if self.periods else 1
+            if cycles < 1:
+                return None                 # too soon after the last one to be a new burst
+            self.periods.append(elapsed / cycles)
+            # the offset moves one message period per drift period: keep the anchors consistent
+            predicted = self.offset(start.met)
+            start = BurstStart(start.second, start.met, start.direction, start.offset + MESSAGE_PERIOD_S
+                               * round((predicted - start.offset) / MESSAGE_PERIOD_S))
+        self.starts.append(start)
+        return start
+
+    @property
+    def drift_period(self) -> float:
+        return float(np.mean(self.periods[-PERIODS_TRENDED:])) if self.periods else math.nan
+
+    @property
+    def drift_rate(self) -> float:
+        """d(offset)/dt: +0.01/t_CD for a slow IMU (it loses one message period per t_CD)."""
+        if not self.periods:
+            return math.nan
+        return -self.starts[-1].direction * MESSAGE_PERIOD_S / self.drift_period
+
+    @property
+    def drift_ppm(self) -> float:
+        return -self.drift_rate * 1e6
+
+    @property
+    def known(self) -> bool:
+        return bool(self.periods)
+
+    def offset(self, met: float) -> float:
+        """Eq. (1), sign corrected: the put offset interpolated from the last burst start."""
+        anchor = self.starts[-1]
+        return anchor.offset + self.drift_rate * (met - anchor.met)
+
+
+class Build49(FlightSoftware):
+    name = "build4.9"
+
+    def __init__(self, min_clean_run_s: int = MIN_CLEAN_RUN_S,
+                 latency_s: float = IMU_NOMINAL_LATENCY_S) -> None:
+        self.latency = latency_s
+        self.unwrapper = ImuUnwrapper()
+        self.counter = MessageCounter()
+        self.model = DriftModel(min_clean_run=min_clean_run_s)
+        self.observations: list[PullObservation] = []
+        self.previous: list[PullObservation | None] = []   # last new message before each new one
+        self._last_new: PullObservation | None = None
+        self._first_tag: dict[float, float] = {}     # IMU time -> mid-window tag when first read
+
+    def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
+        obs = self.unwrapper.observe(pull, imu)
+        self.counter.observe(obs)
+        self.observations.append(obs)
+        self.previous.append(self._last_new if obs.is_new else None)
+        if obs.is_new:
+            self._last_new = obs
+
+    def rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """50 Hz path over this second's pulls: body rates (n, 3) and IMU-clock dt (n,), NaN where
+        the pull is stale or has no earlier message. No gaps: a skip's dTheta spans its dt."""
+        n = len(self.observations)
+        rates, dts = np.full((n, 3), np.nan), np.full(n, np.nan)
+        rows = [i for i, prev in enumerate(self.previous) if prev is not None]
+        if rows:
+            now = [self.observations[i] for i in rows]
+            before = [self.previous[i] for i in rows]
+            dts[rows] = [a.imu_time - b.imu_time for a, b in zip(now, before)]
+            rates[rows] = body_rates(np.array([a.gyro_angle - b.gyro_angle for a, b in zip(now, before)]),
+                                     dts[rows], np.array([a.gyro_valid & b.gyro_valid for a, b in zip(now, before)]))
+        return rates, dts
+
+    def end_of_second(self, second: int) -> SecondReport:
+        messages = self.counter.end_second(second)
+        aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
+        if self.counter.exact:      # a count guessed across a lost pull must not start a burst
+            self.model.end_second(second, messages, self.observations[-1].imu_time)
+        rates, dts = self.rates()
+        samples = [self._sample(obs, rate, dt) for obs, rate, dt in zip(self.observations, rates, dts)]
+        status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
+            | (STATUS_CLOCK_MODEL if self.model.known else 0) | (STATUS_ALIGNED if aligned else 0)
+        self.observations, self.previous = [], []
+        return SecondReport(samples=samples, messages=messages, status=status, stale=self.unwrapper.stale,
+                            skipped=self.unwrapper.skipped, rejected=0, drift_ppm=self.model.drift_ppm,
+                            drift_period=self.model.drift_period)
+
+    def sampling_tag(self, obs: PullObservation) -> float:
+        """MET of the sampling instant of the message this pull read."""
+        if self.model.known:
+            return obs.imu_time + self.model.offset(obs.met) - self.latency
+        if obs.is_new or obs.imu_time not in self._first_tag:
+            self._first_tag = {obs.imu_time: obs.met - MESSAGE_PERIOD_S / 2 - self.latency}
+        return self._first_tag[obs.imu_time]
+
+    def _sample(self, obs: PullObservation, rate: np.ndarray, dt: float) -> FswSample:
+        valid = not np.isnan(rate[0])
+        flags = (SAMPLE_NEW if obs.is_new else SAMPLE_STALE) | SAMPLE_TAG_VALID
+        flags |= (SAMPLE_SKIPPED if obs.n_skipped else 0) | (SAMPLE_RATE_VALID if valid else 0)
+        return FswSample(pull_seq=obs.pull_seq, flags=flags, n_skipped=min(obs.n_skipped, 255),
+                         time_tag=self.sampling_tag(obs), dt=float(dt) if valid else math.nan,
+                         rate=tuple(float(x) for x in rate))
+
+
+def from_params(params: dict) -> Build49:
+    return Build49(min_clean_run_s=int(params.get("min_clean_run_s", MIN_CLEAN_RUN_S)),
+                   latency_s=float(params.get("imu_latency_s", IMU_NOMINAL_LATENCY_S)))
+
+
+if __name__ == "__main__":
+    main(from_params(fsw_params()))

@@ -1,0 +1,57 @@
+"""Run reports: summary.json (machine), junit.xml (CI), report.html (people; self-contained)."""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from harness.plots import all_figures
+from harness.report_html import render_html
+from harness.run_data import RunData
+from harness.scoring import Summary, run_start
+
+SUMMARY_KEYS = ("passed", "profile", "fsw", "link", "clock", "seed", "sim_seconds", "wall_seconds",
+                "criteria", "metrics", "broken")
+
+
+def summary_json(summary: Summary) -> str:
+    data = summary.to_dict()
+    return json.dumps({k: data[k] for k in SUMMARY_KEYS}, indent=2, allow_nan=False)
+
+
+def _value(v) -> str:
+    return "missing" if v is None else f"{v:g}"
+
+
+def junit_xml(summary: Summary) -> bytes:
+    """One testcase per criterion (failure: value vs limit); a broken run adds a failing case."""
+    suite_name = f"hil.{summary.profile or 'run'}"
+    cases = [(c.name, None if c.passed else f"value {_value(c.value)} vs limit {c.limit:g}")
+             for c in summary.criteria]
+    if summary.broken:
+        cases.append(("run completed", f"broken: {summary.broken}"))
+    failures = sum(1 for _, failure in cases if failure)
+    suite = ET.Element("testsuite", name=suite_name, tests=str(len(cases)), failures=str(failures),
+                       errors="0", time=f"{summary.wall_seconds or 0.0:.3f}")
+    props = ET.SubElement(suite, "properties")
+    for key in ("fsw", "link", "clock", "seed", "sim_seconds"):
+        ET.SubElement(props, "property", name=key, value=str(getattr(summary, key)))
+    for name, failure in cases:
+        case = ET.SubElement(suite, "testcase", classname=suite_name, name=name, time="0")
+        if failure:
+            ET.SubElement(case, "failure", message=failure).text = failure
+    root = ET.Element("testsuites", tests=str(len(cases)), failures=str(failures))
+    root.append(suite)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def write_reports(run: RunData, summary: Summary, out_dir: str | Path) -> dict[str, Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"summary": out / "summary.json", "junit": out / "junit.xml", "report": out / "report.html"}
+    paths["summary"].write_text(summary_json(summary))
+    paths["junit"].write_bytes(junit_xml(summary))
+    start = run_start(run)
+    t0 = start + float(summary.metrics.get("warmup_s") or 0.0)
+    paths["report"].write_text(render_html(run, summary, all_figures(run, start, t0)))
+    return paths

@@ -1,0 +1,68 @@
+"""report.html: one self-contained page (inline CSS, PNGs as data URIs, no external reference)."""
+from __future__ import annotations
+
+import base64
+from html import escape
+
+from harness.run_data import RunData
+from harness.scoring import Summary
+
+CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1100px}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:2px 8px;text-align:left}
+.pass{background:#d4f7d4}.fail{background:#f9d0d0}.banner{font-size:1.6em;padding:.4em;margin:.5em 0}
+.broken{background:#f4b400;font-size:1.3em;padding:.5em;border:3px solid #a00}
+pre{background:#f4f4f4;padding:.5em;overflow:auto}
+img{max-width:100%}"""
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {v}" for k, v in value.items())
+    return str(value)
+
+
+def _rows(pairs, cls=None) -> str:
+    return "".join(f"<tr{cls(p) if cls else ''}>" + "".join(f"<td>{escape(_fmt(c))}</td>" for c in p) + "</tr>"
+                   for p in pairs)
+
+
+def _criteria_table(summary: Summary) -> str:
+    if not summary.criteria:
+        return "<p>No criteria in the profile.</p>"
+    rows = [(c.name, c.value, c.limit, "PASS" if c.passed else "FAIL") for c in summary.criteria]
+    body = _rows(rows, lambda r: f' class="{"pass" if r[3] == "PASS" else "fail"}"')
+    return "<table><tr><th>criterion</th><th>value</th><th>limit</th><th>result</th></tr>" + body + "</table>"
+
+
+def _metadata(run: RunData) -> str:
+    meta = {k: v for k, v in run.metadata.items() if k != "profile_text"}
+    parts = ["<h2>Run metadata</h2><table>" + _rows(sorted(meta.items())) + "</table>",
+             "<h3>Versions</h3><table>" + _rows(sorted(run.versions.items())) + "</table>",
+             f"<p>Recording: {escape(run.path)} ({'complete' if run.complete else 'NO FOOTER: cut short'})</p>"]
+    if run.metadata.get("profile_text"):
+        parts.append("<h3>Profile</h3><pre>" + escape(run.metadata["profile_text"]) + "</pre>")
+    return "".join(parts)
+
+
+def render_html(run: RunData, summary: Summary, figures: dict[str, bytes]) -> str:
+    verdict = "BROKEN" if summary.broken else ("PASS" if summary.passed else "FAIL")
+    head = (f'<div class="banner {"pass" if summary.passed else "fail"}">{verdict}: '
+            f"{escape(summary.profile)} — FSW {escape(summary.fsw)}, link {escape(summary.link)}, "
+            f"clock {escape(summary.clock)}, seed {summary.seed}</div>")
+    if summary.broken:
+        head += f'<div class="broken">Run broken: {escape(summary.broken)}</div>'
+    info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
+            f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
+    figs = "".join(f"<h3>{escape(name)}</h3><img alt=\"{escape(name)}\" "
+                   f"src=\"data:image/png;base64,{base64.b64encode(png).decode()}\">"
+                   for name, png in figures.items())
+    metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
+    title = escape(f"HIL run {summary.profile} {verdict}")
+    return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
+            f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}"
+            f"<h2>Figures</h2>{figs}<h2>Metrics</h2>{metrics}{_metadata(run)}"
+            "</body></html>")

@@ -1,0 +1,116 @@
+"""Synthetic runs with closed-form truth, recorded through the real RunRecorder.
+
+Body angle about y is omega*t + beta*t^2 (t = MET - start), so the true mean rate between two
+samples t_p < t_k is omega + beta*(t_p + t_k): a rate computed over the wrong interval is off.
+Message m is sampled at start + 0.005 + 0.01*m; pull p (0-based) is at second + 0.01*k.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harness.recorder import RunRecorder
+from harness.scenario import SecondTruth
+from icd.framing import Frame
+from icd.messages import (SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID,
+                          FswSample, FswSecond)
+
+START = 10_000
+OMEGA, BETA = 1.0e-3, 2.0e-5      # rad/s, rad/s^2 (about y)
+
+
+@dataclass
+class Synthetic:
+    seconds: int = 20
+    stale: set[int] = field(default_factory=set)     # pull positions that repeat the previous message
+    skip: set[int] = field(default_factory=set)      # pull positions that miss one message
+    missing: set[int] = field(default_factory=set)   # pulls the FSW sent no sample for
+    tag_offset: dict[int, float] = field(default_factory=dict)     # s added to the FSW's tag
+    rate_offset: dict[int, float] = field(default_factory=dict)    # rad/s added to the FSW's y rate
+    messages: dict[int, int] = field(default_factory=dict)         # second -> messages_in_second
+    faults: list[str] = field(default_factory=list)                # injected fault per extra frame
+
+    def pulls(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.seconds * 100
+        pos = np.arange(n)
+        met = START + pos // 100 + 0.01 * (pos % 100 + 1)
+        step = np.array([0 if p in self.stale else 2 if p in self.skip else 1 for p in pos])
+        step[0] = 0
+        return pos, met, np.cumsum(step)
+
+
+def angle(t_met: np.ndarray) -> np.ndarray:
+    t = np.asarray(t_met) - START
+    out = np.zeros((len(t), 3))
+    out[:, 1] = OMEGA * t + BETA * t ** 2
+    return out
+
+
+def sample_met(index: np.ndarray) -> np.ndarray:
+    return START + 0.005 + 0.01 * np.asarray(index, float)
+
+
+def _truth(s: Synthetic, second: int, pos, met, idx) -> SecondTruth:
+    sel = (met > second) & (met <= second + 1.0 + 1e-9)
+    msg = np.arange(idx.max() + 3)
+    msel = (sample_met(msg) >= second) & (sample_met(msg) < second + 1)
+    m, sm = msg[msel], sample_met(msg[msel])
+    stale = np.array([p in s.stale for p in pos[sel]])
+    att = second + 0.1 * np.arange(1, 11)
+    return SecondTruth(
+        second=second, pull_seq=pos[sel], pull_met=met[sel], pull_index=idx[sel], pull_stale=stale,
+        pull_skipped=np.array([1 if p in s.skip else 0 for p in pos[sel]]),
+        msg_index=m, msg_time_tag=(m * 2500) % 65536, msg_sample_met=sm, msg_put_met=sm + 0.0005,
+        msg_read_by=np.full(len(m), -1), msg_body_angle=angle(sm), msg_imu_clock=(sm - START) * (1 - 50e-6),
+        messages_in_second=s.messages.get(second, 100),
+        trk_name=["ast1", "ast2"], trk_epoch_met=np.array([second + 0.1, second + 0.2]),
+        trk_tag_met=np.array([second + 0.2, second + 0.3]), trk_q_true=np.tile([0, 0, 0, 1.0], (2, 1)),
+        trk_valid=np.array([True, False]), att_met=att, att_q=np.tile([0, 0, 0, 1.0], (10, 1)),
+        att_rate=np.tile([0, OMEGA, 0], (10, 1)), gyro_bias_deg_h=np.array([0.55, -0.04, 0.04, -0.03]))
+
+
+def _fsw_samples(s: Synthetic, pos, idx):
+    """What a perfect FSW reports (plus the configured offsets): rate over its own previous new."""
+    prev_new = None
+    for p in pos:
+        new = p == 0 or idx[p] != idx[p - 1]
+        if p in s.missing:
+            continue
+        # stale samples keep the repeated message's tag, flagged valid: truth must exclude them
+        flags = (SAMPLE_NEW if new else SAMPLE_STALE) | SAMPLE_TAG_VALID | (SAMPLE_SKIPPED if p in s.skip else 0)
+        tag = float(sample_met(idx[p])) + s.tag_offset.get(p, 0.0)
+        rate = (0.0, 0.0, 0.0)
+        if new and prev_new is not None:
+            t_k, t_p = sample_met([idx[p], idx[prev_new]])
+            wy = OMEGA + BETA * ((t_k - START) + (t_p - START)) + s.rate_offset.get(p, 0.0)
+            rate, flags = (0.0, wy, 0.0), flags | SAMPLE_RATE_VALID
+        if new:
+            prev_new = p
+        yield p, FswSample(int(p), flags, 1 if p in s.skip else 0, tag, 0.01, rate)
+
+
+def record(path, s: Synthetic, stop: bool = True, fsw_counts_offset: int = 0, fsw_stale_scale: int = 1) -> None:
+    """The FSW reports stale * fsw_stale_scale + fsw_counts_offset stale pulls, 2 corrupted frames."""
+    pos, met, idx = s.pulls()
+    samples = dict(_fsw_samples(s, pos, idx))
+    meta = {"profile_text": "[run]\nname = 'synthetic'\n", "profile_name": "synthetic", "fsw": "perfect",
+            "link": "serial", "clock": "virtual", "seed": "7", "start_met": str(START)}
+    with RunRecorder(path, meta) as rec:
+        stale = skipped = 0
+        for second in range(START, START + s.seconds):
+            truth = _truth(s, second, pos, met, idx)
+            rec.truth(truth)
+            for p, m in zip(truth.pull_seq, truth.pull_met):
+                if p in samples:
+                    rec.message("/fsw/sample", samples[p], float(m))
+            stale += int(truth.pull_stale.sum())
+            skipped += int(truth.pull_skipped.sum())
+            rec.message("/fsw/second", FswSecond(second, s.messages.get(second, 100), 0,
+                                                 stale * fsw_stale_scale + fsw_counts_offset,
+                                                 skipped, 0, 2, 0, -50.0, 200.0), second + 1.0)
+            rec.flush()
+        for i, fault in enumerate(s.faults):
+            rec.frame("down", "serial", Frame(None, b"\x01\x02"), START + 0.5 + i * 0.01, 0.0, 0.0, fault=fault)
+        if stop:
+            rec.event("stopped", START + s.seconds, second=START + s.seconds - 1)

@@ -1,0 +1,162 @@
+"""The 1 Hz attitude estimation task of Build 4.9 (AAS 06-086, "Additional Software Changes").
+
+Each second: propagate the MEKF over the last second's IMU samples at their (corrected) time tags,
+update it with each tracker measurement at its latency-corrected epoch after a chi-square gate;
+50 s of consecutive rejections reset the filter and force the next measurement in. When the gyro
+data are lost (fewer than min_imu_intervals good intervals) the filter is not run: tracker-only
+mode takes the attitude from the latest valid tracker and the rate from its quaternion sequence;
+when the gyros come back the filter restarts from that attitude (bias kept, next measurement forced).
+The estimate is published at the end of the major frame (MET second + 1).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from icd.messages import TrackerMessage
+from fsw_under_test.attitude.mekf import DEG_H, Mekf, chi_square
+from fsw_under_test.attitude.misalignment import MisalignmentFilter
+from fsw_under_test.attitude.output import (IMU_GOOD, NAN3, TRACKER_USED, TRACKER_VALID, AttitudeSecond,
+                                            Status, canonical)
+from fsw_under_test.attitude.params import EstimatorParams
+from fsw_under_test.attitude.timeline import ImuSample, Intervals, build_intervals
+from fsw_under_test.attitude.tracker_meas import ARCSEC, TrackerMeasurement, decode_tracker
+from fsw_under_test.attitude.tracker_only import Coast, tracker_only
+
+
+class AttitudeEstimator:
+    def __init__(self, params: EstimatorParams | None = None) -> None:
+        self.p = params or EstimatorParams()
+        self.noise = self.p.noise
+        self.filter: Mekf | None = None
+        self.misalignment = MisalignmentFilter(self.p.misalignment_time_constant_s)
+        self.coast: Coast | None = None          # set while in tracker-only mode
+        self._carry: ImuSample | None = None     # the previous second's last usable sample
+        self._force = False                      # next measurement goes in without the gate
+        self._rejected_since: float | None = None
+        self._mask: np.ndarray | None = None     # gyro set in use
+        self._history: list[TrackerMeasurement] = []
+
+    def load_params(self, params: EstimatorParams) -> None:
+        """A flight-parameter load (commandable in flight): the filter state is kept."""
+        self.p, self.noise = params, params.noise
+        self.misalignment.time_constant_s = params.misalignment_time_constant_s
+        if self.filter is not None:
+            self.filter.noise = self.noise
+
+    # --- the 1 Hz step --------------------------------------------------------------------
+    def step(self, second: int, imu: list[ImuSample], trackers: list[tuple[str, TrackerMessage]]) -> AttitudeSecond:
+        meas = sorted((decode_tracker(n, m, self.p.tracker) for n, m in trackers), key=lambda m: m.epoch)
+        self.misalignment.update(meas)
+        valid = [m for m in meas if m.valid]
+        samples = ([self._carry] if self._carry else []) + self._usable(imu)
+        intervals = self._intervals(samples, valid)
+        end = second + 1.0
+        if self._imu_good(intervals):
+            out = self._filter_second(second, end, intervals, valid)
+            self._carry = samples[-1]
+        else:
+            out = self._tracker_only_second(second, end, valid)
+            self._carry = None                   # no interval may span the outage
+        self._history = valid
+        return out
+
+    # --- hooks the Build 4.7 variant overrides -------------------------------------------------
+    def _usable(self, imu: list[ImuSample]) -> list[ImuSample]:
+        """Rejected samples are skipped: the accumulated angles have no gaps, so the next good
+        sample's interval covers them."""
+        return [s for s in imu if not s.rejected]
+
+    def _intervals(self, samples: list[ImuSample], valid: list[TrackerMeasurement]) -> Intervals:
+        return build_intervals(samples, self.p.calibration)
+
+    def _imu_good(self, intervals: Intervals) -> bool:
+        return int(intervals.good.sum()) >= self.p.min_imu_intervals
+
+    # --- filter mode -------------------------------------------------------------------------
+    def _filter_second(self, second: int, end: float, iv: Intervals, valid: list[TrackerMeasurement]) -> AttitudeSecond:
+        if self.coast is not None:
+            self._restart(self.coast.q, self.coast.met)
+        self._check_gyro_set(iv)
+        nu, chi2, used, accepted, rejected, reset = NAN3, np.nan, False, 0, 0, False
+        for m in valid:
+            if self.filter is None:
+                self._start(m)
+            self._propagate(iv, m.epoch)
+            used, nu, chi2, did_reset = self._measure(m)
+            accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
+        if self.filter is not None:
+            self._propagate(iv, end)
+        status = Status(IMU_GOOD | (TRACKER_VALID if valid else 0) | (TRACKER_USED if valid and used else 0))
+        return self._publish(second, end, iv, status, nu, chi2, accepted, rejected, reset)
+
+    def _start(self, m: TrackerMeasurement) -> None:
+        self.filter = Mekf(m.q, np.zeros(3), self._p0(), m.epoch, self.noise)
+        self._force = True
+
+    def _p0(self) -> np.ndarray:
+        return np.diag([(self.p.att_sigma0_arcsec * ARCSEC) ** 2] * 3 + [(self.p.bias_sigma0_deg_h * DEG_H) ** 2] * 3)
+
+    def _restart(self, q: Rotation, met: float) -> None:
+        """Back from tracker-only mode: attitude from the tracker, bias kept (its covariance grown
+        by the bias random walk over the outage), next measurement forced in."""
+        f, self.coast = self.filter, None
+        if f is None:
+            return
+        p_bias = f.P[3:, 3:] + self.noise.factor * self.noise.brw ** 2 * max(met - f.met, 0.0) * np.eye(3)
+        f.P = self._p0()
+        f.P[3:, 3:] = p_bias
+        f.q, f.met, self._force = q, met, True
+
+    def _check_gyro_set(self, iv: Intervals) -> None:
+        """A new gyro set changes what body bias the gyros show (the parity part of the 4 gyro
+        biases): let the bias re-converge."""
+        mask = iv.mask[iv.good][-1]
+        if self.filter is not None and self._mask is not None and not np.array_equal(mask, self._mask):
+            self.filter.P[3:, 3:] += (self.p.bias_sigma0_deg_h * DEG_H) ** 2 * np.eye(3)
+        self._mask = mask
+
+    def _propagate(self, iv: Intervals, t: float) -> None:
+        f = self.filter
+        if t > f.met:
+            inc, dts, shape = iv.slice(f.met, t)
+            f.propagate(inc, dts, shape)
+            f.met = t
+
+    def _measure(self, m: TrackerMeasurement) -> tuple[bool, np.ndarray, float, bool]:
+        """Gate and update; (used, innovation, chi-square, reset)."""
+        f = self.filter
+        nu, s = f.innovation(m.q, m.r)
+        chi2 = chi_square(nu, s)
+        if self._force or chi2 <= self.p.chi2_threshold:
+            f.update(nu, s, m.r)
+            self._force, self._rejected_since = False, None
+            return True, nu, chi2, False
+        if self._rejected_since is None:
+            self._rejected_since = m.epoch
+        elif m.epoch - self._rejected_since >= self.p.reset_after_s:
+            f.P, self._force, self._rejected_since = self._p0(), True, None   # bias estimate kept
+            return False, nu, chi2, True
+        return False, nu, chi2, False
+
+    # --- tracker-only mode ---------------------------------------------------------------------
+    def _tracker_only_second(self, second: int, end: float, valid: list[TrackerMeasurement]) -> AttitudeSecond:
+        self.coast = tracker_only(valid, self._history, self.coast, end)
+        status = Status.TRACKER_ONLY if valid else Status.NO_DATA
+        return self._publish(second, end, None, status, NAN3, np.nan, 1 if valid else 0, 0, False)
+
+    # --- output --------------------------------------------------------------------------------
+    def _publish(self, second, end, iv, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
+        f = self.filter
+        bias = f.bias if f is not None else NAN3
+        cov = np.diag(f.P).copy() if f is not None else np.full(6, np.nan)
+        if self.coast is not None:
+            q, rate = self.coast.q, self.coast.rate
+            cov[:3] = self.coast.att_var
+        elif f is not None and f.met >= end - 1e-9:
+            q, rate = f.q, iv.rates()[iv.good][-1] - f.bias
+        else:
+            q, rate = None, NAN3
+        quat = canonical(q.as_quat()) if q is not None else np.full(4, np.nan)
+        return AttitudeSecond(second, end, quat, rate, bias / DEG_H, cov, nu, float(chi2), status,
+                              int(accepted), int(rejected), reset, self.misalignment.ast2_arcsec)

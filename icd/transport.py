@@ -1,0 +1,332 @@
+"""Link transports (serial byte streams, python-can buses) and the Endpoint every FSW uses.
+
+The FSW side calls `open_endpoint_from_env()`; the harness builds its side from
+`open_pty_pair()` / `serial.serial_for_url()` / `open_can_bus()`. Environment: docs/ICD.md.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import select
+import socket
+import stat
+import struct
+import termios
+import time
+import tty
+from abc import ABC, abstractmethod
+from collections.abc import Collection, Mapping
+
+import can
+import serial
+
+from .framing import Frame, Framing, make_framing
+from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
+
+READ_BLOCK = 65536          # socket:// reports in_waiting as 0/1: always ask for a large block
+DEFAULT_BAUDRATE = 115_200  # ignored by ptys and sockets; real ports take HIL_SERIAL_BAUD
+
+
+class LinkConfigError(ValueError):
+    """The link environment is missing or wrong; the message names the variable."""
+
+
+class Transport(ABC):
+    @abstractmethod
+    def send(self, frames: list[Frame]) -> None: ...
+
+    @abstractmethod
+    def recv(self, timeout: float) -> list[Frame]:
+        """Wait up to timeout for the first frame, then return everything already available."""
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+
+# --- serial -------------------------------------------------------------------------------
+
+class PtyPort:
+    """The master end of a pty with the pyserial calls SerialTransport uses."""
+
+    def __init__(self, master_fd: int, slave_fd: int | None = None, timeout: float | None = None):
+        self._fd, self._slave_fd = master_fd, slave_fd
+        self.timeout = timeout
+        self.is_open = True
+
+    def fileno(self) -> int:
+        return self._fd
+
+    @property
+    def in_waiting(self) -> int:
+        buf = fcntl.ioctl(self._fd, termios.FIONREAD, b"\0\0\0\0")
+        return struct.unpack("i", buf)[0]
+
+    def read(self, size: int = 1) -> bytes:
+        """pyserial semantics: up to size bytes, waiting at most `timeout` (None: forever)."""
+        out = bytearray()
+        deadline = None if self.timeout is None else time.monotonic() + self.timeout
+        while len(out) < size:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not select.select([self._fd], [], [], left)[0]:
+                break
+            try:
+                out += os.read(self._fd, size - len(out))
+            except OSError:       # EIO: nobody holds the slave open any more
+                break
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        return bytes(out)
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self._fd, view):]
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self.is_open:
+            self.is_open = False
+            os.close(self._fd)
+            if self._slave_fd is not None:
+                os.close(self._slave_fd)
+
+
+def open_pty_pair() -> tuple[PtyPort, str]:
+    """A raw pty: the harness keeps the master (PtyPort), the FSW opens the returned slave path.
+    Both ends are set raw, or the line discipline echoes and translates bytes. The slave fd
+    stays open in the PtyPort so the master never reads EIO before the FSW opens the path."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    return PtyPort(master, slave), os.ttyname(slave)
+
+
+def _disable_nagle(fd: int) -> None:
+    """socket:// leaves Nagle on, which stalls a lockstep exchange of small frames by ~40 ms."""
+    if not stat.S_ISSOCK(os.fstat(fd).st_mode):
+        return
+    sock = socket.socket(fileno=os.dup(fd))
+    try:
+        if sock.type == socket.SOCK_STREAM and sock.family in (socket.AF_INET, socket.AF_INET6):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    finally:
+        sock.close()
+
+
+class SerialTransport(Transport):
+    """A byte stream: any pyserial port (device, `socket://`, `loop://`) or a PtyPort.
+    Sends each frame's bytes; receives whatever bytes arrived as one Frame(None, chunk)."""
+
+    def __init__(self, port):
+        self.port = port
+        try:
+            self._fd: int | None = port.fileno()
+        except (AttributeError, OSError, serial.SerialException):
+            self._fd = None
+        if self._fd is not None:
+            port.timeout = 0      # select() does the waiting; reads never block
+            _disable_nagle(self._fd)
+
+    def send(self, frames: list[Frame]) -> None:
+        self.port.write(b"".join(f.data for f in frames))
+
+    def recv(self, timeout: float) -> list[Frame]:
+        if self._fd is not None:
+            if not select.select([self._fd], [], [], max(timeout, 0.0))[0]:
+                return []
+            data = self.port.read(READ_BLOCK)
+        else:
+            data = self._read_without_fd(timeout)
+        return [Frame(None, data)] if data else []
+
+    def _read_without_fd(self, timeout: float) -> bytes:
+        self.port.timeout = timeout
+        first = self.port.read(1)
+        if not first:
+            return b""
+        self.port.timeout = 0
+        return first + self.port.read(READ_BLOCK)
+
+    def close(self) -> None:
+        self.port.close()
+
+
+# --- CAN ----------------------------------------------------------------------------------
+
+UDP_MULTICAST_MAX_RATE = 20_000.0   # frames/s: delivery measured complete and in order up to this
+
+
+class _TokenBucket:
+    def __init__(self, rate: float, burst: int):
+        self.rate, self.burst = rate, burst
+        self.tokens, self.last = float(burst), time.monotonic()
+
+    def take(self) -> float:
+        """Take one token; returns how long to wait before using it."""
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate) - 1.0
+        self.last = now
+        return max(0.0, -self.tokens / self.rate)
+
+
+class CanTransport(Transport):
+    """A python-can bus. FD frames are sent with bit-rate switching.
+
+    `receive_ids` keeps only those CAN ids: udp_multicast loops a process's own frames back
+    to it. `max_rate` (frames/s, bursts of `burst`) paces sending, and the pacing waits are
+    spent receiving so the socket buffer keeps draining; by default only udp_multicast is
+    paced, since its receive buffer (~270 datagrams) drops a classic-CAN second of 600 segments."""
+
+    def __init__(self, bus: can.BusABC, max_rate: float | None = None, burst: int = 64,
+                 receive_ids: Collection[int] | None = None):
+        self.bus = bus
+        self.receive_ids = None if receive_ids is None else frozenset(receive_ids)
+        if max_rate is None and type(bus).__name__ == "UdpMulticastBus":
+            max_rate = UDP_MULTICAST_MAX_RATE
+        self._pace = _TokenBucket(max_rate, burst) if max_rate else None
+        self._pending: list[Frame] = []
+
+    def send(self, frames: list[Frame]) -> None:
+        for f in frames:
+            if self._pace is not None:
+                self._receive_for(self._pace.take())
+            self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False,
+                                      is_fd=f.is_fd, bitrate_switch=f.is_fd))
+
+    def _receive_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self._pending += self._drain(self.bus.recv(left))
+
+    def recv(self, timeout: float) -> list[Frame]:
+        deadline = time.monotonic() + max(timeout, 0.0)
+        while not self._pending:       # filtered-out frames do not end the wait
+            self._pending = self._drain(self.bus.recv(max(0.0, deadline - time.monotonic())))
+            if time.monotonic() >= deadline:
+                break
+        out, self._pending = self._pending + self._drain(self.bus.recv(0.0)), []
+        return out
+
+    def _drain(self, msg: can.Message | None) -> list[Frame]:
+        """msg and everything already queued behind it, as Frames, filtered."""
+        out: list[Frame] = []
+        while msg is not None:
+            if not (msg.is_error_frame or msg.is_remote_frame) and (
+                    self.receive_ids is None or msg.arbitration_id in self.receive_ids):
+                out.append(Frame(msg.arbitration_id, bytes(msg.data), msg.is_fd))
+            msg = self.bus.recv(0.0)
+        return out
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+def downlink_ids() -> frozenset[int]:
+    """CAN ids the harness sends (what an FSW receives), both trackers included."""
+    return frozenset({cls.CAN_ID for cls in DOWNLINK} | set(TRACKER_CAN_IDS.values()))
+
+
+def uplink_ids() -> frozenset[int]:
+    return frozenset(cls.CAN_ID for cls in UPLINK)
+
+
+# --- endpoint -----------------------------------------------------------------------------
+
+class Endpoint:
+    """One side of the link: messages in and out through a framing and a transport."""
+
+    def __init__(self, transport: Transport, framing: Framing):
+        self.transport, self.framing = transport, framing
+        self.decoder = framing.decoder()
+
+    def send(self, msg: Message, can_id: int | None = None) -> list[Frame]:
+        """Send msg (on can_id, e.g. TRACKER_CAN_IDS["ast2"]); returns the frames sent."""
+        frames = self.framing.encode(msg, can_id)
+        self.transport.send(frames)
+        return frames
+
+    def send_frames(self, frames: list[Frame]) -> None:
+        self.transport.send(frames)
+
+    def recv_with_frames(self, timeout: float) -> list[tuple[Frame, list[Message]]]:
+        return [(f, self.decoder.feed(f)) for f in self.transport.recv(timeout)]
+
+    def recv(self, timeout: float) -> list[Message]:
+        return [m for _, messages in self.recv_with_frames(timeout) for m in messages]
+
+    def recv_tagged(self, timeout: float) -> list[tuple[int, Message]]:
+        """Messages with the CAN id they came on (AST1 vs AST2 trackers)."""
+        return [tm for f in self.transport.recv(timeout) for tm in self.decoder.feed_tagged(f)]
+
+    @property
+    def corrupted(self) -> int:
+        return self.decoder.corrupted
+
+    @property
+    def discarded_bytes(self) -> int:
+        return self.decoder.discarded_bytes
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+def _env_can_config(env: Mapping[str, str]) -> dict:
+    """python-can's environment configuration (CAN_CONFIG JSON, then CAN_INTERFACE/CHANNEL/BITRATE)."""
+    try:
+        config = json.loads(env.get("CAN_CONFIG") or "{}")
+    except json.JSONDecodeError as exc:
+        raise LinkConfigError(f"CAN_CONFIG is not valid JSON: {exc}") from None
+    if not isinstance(config, dict):
+        raise LinkConfigError("CAN_CONFIG must be a JSON object")
+    for key, var in (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"), ("bitrate", "CAN_BITRATE")):
+        if env.get(var):
+            config[key] = env[var]
+    if "bitrate" in config:
+        try:
+            config["bitrate"] = int(config["bitrate"])
+        except ValueError:
+            raise LinkConfigError(f"CAN_BITRATE must be an integer, got {config['bitrate']!r}") from None
+    return config
+
+
+def open_can_bus(fd: bool, env: Mapping[str, str] | None = None, **overrides) -> can.BusABC:
+    """can.Bus(fd=...) configured the python-can way (arguments > environment > config file)."""
+    config = {**_env_can_config(os.environ if env is None else env), **overrides}
+    try:
+        return can.Bus(fd=fd, **config)
+    except can.CanInterfaceNotImplementedError as exc:
+        raise LinkConfigError(f"no usable CAN interface ({exc}): set CAN_INTERFACE (and CAN_CHANNEL) "
+                              "or a python-can config file") from exc
+
+
+def _flag(env: Mapping[str, str], name: str, default: str) -> bool:
+    value = env.get(name, default)
+    if value not in ("0", "1"):
+        raise LinkConfigError(f"{name} must be 0 or 1, got {value!r}")
+    return value == "1"
+
+
+def open_endpoint_from_env(env: Mapping[str, str] = os.environ) -> Endpoint:
+    """The FSW's link: HIL_LINK=serial (HIL_SERIAL_URL) or can (HIL_CAN_FD + python-can's CAN_*)."""
+    link = env.get("HIL_LINK")
+    if link == "serial":
+        url = env.get("HIL_SERIAL_URL")
+        if not url:
+            raise LinkConfigError("HIL_SERIAL_URL is not set (device path or pyserial URL)")
+        try:
+            baud = int(env.get("HIL_SERIAL_BAUD", DEFAULT_BAUDRATE))
+            port = serial.serial_for_url(url, baudrate=baud, timeout=0)
+        except ValueError as exc:
+            raise LinkConfigError(f"HIL_SERIAL_BAUD / HIL_SERIAL_URL={url!r}: {exc}") from None
+        except serial.SerialException as exc:
+            raise LinkConfigError(f"HIL_SERIAL_URL={url!r} cannot be opened: {exc}") from None
+        return Endpoint(SerialTransport(port), make_framing("serial"))
+    if link == "can":
+        fd = _flag(env, "HIL_CAN_FD", "1")
+        transport = CanTransport(open_can_bus(fd, env), receive_ids=downlink_ids())
+        return Endpoint(transport, make_framing("canfd" if fd else "can"))
+    raise LinkConfigError(f"HIL_LINK must be 'serial' or 'can', got {link!r}")

@@ -1,0 +1,277 @@
+"""Transports end to end: pty pair, socket:// on loopback, python-can virtual, udp_multicast
+between two processes in a private network namespace, SocketCAN vcan (skipped without one)."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import uuid
+from pathlib import Path
+
+import pytest
+import serial
+
+from icd.framing import Frame, make_framing
+from icd.messages import Ack, Hello, ImuPull, Sync, TRACKER_CAN_IDS, TrackerMessage
+from icd.transport import (CanTransport, Endpoint, LinkConfigError, SerialTransport, open_can_bus,
+                           open_endpoint_from_env, open_pty_pair)
+
+ROOT = Path(__file__).resolve().parents[1]
+# bytes a cooked tty would translate, echo or swallow (CR, LF, ^C, XON, XOFF, DEL, ^D, ^Z)
+TTY_HOSTILE = b"\r\n\x03\x11\x13\x7f\x04\x1a" + bytes(16)
+
+
+def pulls(n: int) -> list[ImuPull]:
+    return [ImuPull(i, 100 + 0.01 * i, bytes([i % 256, 0x0D, 0x0A, 0x11]) * 6) for i in range(n)]
+
+
+def recv_n(endpoint: Endpoint, n: int, timeout: float = 5.0) -> list:
+    got: list = []
+    for _ in range(int(timeout / 0.05)):
+        got += endpoint.recv(0.05)
+        if len(got) >= n:
+            break
+    return got
+
+
+def exchange(harness: Endpoint, fsw: Endpoint, n: int = 300) -> None:
+    """Downlink n pulls + one carrying tty-hostile bytes + Sync; uplink an Ack."""
+    sent = pulls(n) + [ImuPull(n, 1.0, TTY_HOSTILE), Sync(7)]
+    for msg in sent:
+        harness.send(msg)
+    assert recv_n(fsw, len(sent)) == sent
+    fsw.send(Ack(7))
+    assert recv_n(harness, 1) == [Ack(7)]
+    assert harness.corrupted == fsw.corrupted == 0
+
+
+# --- serial -------------------------------------------------------------------------------
+
+def test_pty_pair_with_pyserial_slave():
+    master, slave_path = open_pty_pair()
+    harness = Endpoint(SerialTransport(master), make_framing("serial"))
+    fsw = open_endpoint_from_env({"HIL_LINK": "serial", "HIL_SERIAL_URL": slave_path})
+    try:
+        exchange(harness, fsw)
+    finally:
+        fsw.close()
+        harness.close()
+
+
+def test_pty_recv_times_out_empty():
+    master, _ = open_pty_pair()
+    transport = SerialTransport(master)
+    assert transport.recv(0.05) == []
+    transport.close()
+
+
+def _tcp_read(conn: socket.socket, count: int) -> list:
+    decoder, got = make_framing("serial").decoder(), []
+    conn.settimeout(5)
+    while len(got) < count:
+        got += decoder.feed(Frame(None, conn.recv(4096)))
+    return got
+
+
+def _tcp_peer(server: socket.socket, result: dict) -> None:
+    """The loopback peer: waits for Hello (pyserial's socket:// flushes input while opening),
+    then sends frames in odd-sized pieces and decodes the answer."""
+    conn, _ = server.accept()
+    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    with conn:
+        result["hello"] = _tcp_read(conn, 1)
+        data = b"".join(f.data for m in pulls(200) + [Sync(3)] for f in make_framing("serial").encode(m))
+        for i in range(0, len(data), 37):
+            conn.sendall(data[i:i + 37])
+        result["got"] = _tcp_read(conn, 1)
+
+
+def test_socket_url_on_loopback():
+    server = socket.create_server(("127.0.0.1", 0))
+    result: dict = {}
+    peer = threading.Thread(target=_tcp_peer, args=(server, result), daemon=True)
+    peer.start()
+    url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    fsw = open_endpoint_from_env({"HIL_LINK": "serial", "HIL_SERIAL_URL": url})
+    hello = Hello(b"socket test".ljust(24, b"\0"))
+    try:
+        fsw.send(hello)
+        assert recv_n(fsw, 201) == pulls(200) + [Sync(3)]
+        fsw.send(Ack(3))
+        peer.join(5)
+        assert result == {"hello": [hello], "got": [Ack(3)]}
+    finally:
+        fsw.close()
+        server.close()
+
+
+# --- python-can virtual -------------------------------------------------------------------
+
+@pytest.mark.parametrize("fd", [True, False], ids=["canfd", "can"])
+def test_virtual_bus(fd, monkeypatch):
+    channel = f"icd-{uuid.uuid4().hex}"
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    harness = Endpoint(CanTransport(open_can_bus(fd, interface="virtual", channel=channel)),
+                       make_framing("canfd" if fd else "can"))
+    fsw = open_endpoint_from_env({"HIL_LINK": "can", "HIL_CAN_FD": "1" if fd else "0",
+                                  "CAN_CONFIG": json.dumps({"interface": "virtual"}), "CAN_CHANNEL": channel})
+    try:
+        exchange(harness, fsw, n=100)
+        t = TrackerMessage(1, 1, 9.0, (1, 2, 3, 4), (5, 6, 7))
+        frames = harness.send(t, TRACKER_CAN_IDS["ast2"])
+        assert all(f.is_fd == fd and len(f.data) == (48 if fd else 8) for f in frames)
+        assert fsw.recv_tagged(1.0) == [(0x111, t)]
+        harness.send(Ack(1))              # an uplink id: the FSW side keeps downlink ids only
+        assert fsw.transport.recv(0.1) == []
+    finally:
+        fsw.close()
+        harness.close()
+
+
+# --- configuration errors -----------------------------------------------------------------
+
+@pytest.mark.parametrize("env, variable", [
+    ({}, "HIL_LINK"),
+    ({"HIL_LINK": "usb"}, "HIL_LINK"),
+    ({"HIL_LINK": "serial"}, "HIL_SERIAL_URL"),
+    ({"HIL_LINK": "serial", "HIL_SERIAL_URL": "/nonexistent/tty"}, "HIL_SERIAL_URL"),
+    ({"HIL_LINK": "can", "HIL_CAN_FD": "yes"}, "HIL_CAN_FD"),
+    ({"HIL_LINK": "can", "CAN_CONFIG": "{oops"}, "CAN_CONFIG"),
+    ({"HIL_LINK": "can", "CAN_INTERFACE": "virtual", "CAN_BITRATE": "fast"}, "CAN_BITRATE"),
+    ({"HIL_LINK": "can"}, "CAN_INTERFACE"),
+])
+def test_misconfiguration_names_the_variable(env, variable, monkeypatch, tmp_path):
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))       # no ~/can.conf either
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(LinkConfigError, match=variable):
+        open_endpoint_from_env(env)
+
+
+# --- udp_multicast between two processes, inside `unshare -rn` --------------------------
+
+NETNS_DRIVER = r'''
+import json, subprocess, sys, time
+kind, role = sys.argv[1], sys.argv[2]
+if role == "harness":   # the child ("fsw") shares the namespace set up here
+    for cmd in ("ip link set lo up", "ip link set lo multicast on", "ip route add 224.0.0.0/4 dev lo"):
+        subprocess.run(cmd.split(), check=True)
+links = [l.split(":")[1].strip() for l in subprocess.run(["ip", "-o", "link"], capture_output=True,
+         text=True, check=True).stdout.splitlines()]
+if links != ["lo"]:
+    print(json.dumps({"error": f"interfaces {links}"})); sys.exit(3)
+from icd.framing import make_framing
+from icd.messages import Hello, ImuPull, Sync, Stop, Ack, FswSample
+from icd.transport import CanTransport, Endpoint, downlink_ids, open_can_bus, uplink_ids
+bus = open_can_bus(kind == "canfd", interface="udp_multicast", channel="239.74.163.2")
+# udp_multicast loops our own frames back: keep only the other side's ids
+ep = Endpoint(CanTransport(bus, receive_ids=downlink_ids() if role == "fsw" else uplink_ids()), make_framing(kind))
+def wait(cls, timeout=5.0):
+    for _ in range(int(timeout / 0.05)):
+        for m in ep.recv(0.05):
+            if isinstance(m, cls):
+                return m
+    raise SystemExit(f"{role}: no {cls.__name__}")
+if role == "fsw":
+    ep.send(Hello(b"echo".ljust(24, b"\0")))
+    seen, idle = [], 0
+    while idle < 10:              # an orphaned peer gives up after 10 s of silence
+        got = ep.recv(1.0)
+        idle = 0 if got else idle + 1
+        for m in got:
+            if isinstance(m, ImuPull):
+                seen.append(m)
+            elif isinstance(m, Sync):
+                for p in seen:
+                    ep.send(FswSample(p.pull_seq, 1, 0, p.met, 0.01, (0.0, 0.0, 0.0)))
+                ep.send(Ack(m.second)); seen = []
+            elif isinstance(m, Stop):
+                ep.send(Ack(m.second)); ep.close(); sys.exit(0)
+else:
+    child = subprocess.Popen([sys.executable, "-c", sys.argv[3], kind, "fsw"])
+    wait(Hello)
+    echoed = 0
+    for second in range(5):       # full seconds: 600 classic segments, more than the socket buffer
+        for k in range(100):
+            ep.send(ImuPull(second * 100 + k, second + 0.01 * k, bytes(24)))
+        ep.send(Sync(second))
+        samples, deadline = [], time.monotonic() + 5.0
+        while True:               # classic CAN: a recv may hold only part of a transfer
+            got = ep.recv(0.5)
+            samples += [m for m in got if isinstance(m, FswSample)]
+            if Ack(second) in got:
+                break
+            if time.monotonic() > deadline:
+                raise SystemExit("harness: timeout")
+        echoed += sum(s.pull_seq // 100 == second for s in samples)
+    ep.send(Stop(5)); wait(Ack); ep.close()
+    print(json.dumps({"echoed": echoed, "corrupted": ep.corrupted, "child_rc": child.wait(5), "links": links}))
+'''
+
+
+def unshare_available() -> bool:
+    try:
+        return subprocess.run(["unshare", "-rn", "true"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.skipif(not unshare_available(), reason="unshare -rn (user + network namespace) not permitted")
+@pytest.mark.parametrize("kind", ["canfd", "can"])
+def test_udp_multicast_two_processes_in_private_netns(kind):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(["unshare", "-rn", sys.executable, "-c", NETNS_DRIVER, kind, "harness", NETNS_DRIVER],
+                          capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result == {"echoed": 500, "corrupted": 0, "child_rc": 0, "links": ["lo"]}
+
+
+# --- SocketCAN ----------------------------------------------------------------------------
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(), reason="no SocketCAN vcan0 interface")
+def test_socketcan_vcan_fd():
+    harness = Endpoint(CanTransport(open_can_bus(True, interface="socketcan", channel="vcan0")),
+                       make_framing("canfd"))
+    fsw = open_endpoint_from_env({"HIL_LINK": "can", "HIL_CAN_FD": "1",
+                                  "CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan0"})
+    try:
+        exchange(harness, fsw, n=50)
+    finally:
+        fsw.close()
+        harness.close()
+
+
+def test_serial_transport_without_fileno_uses_timeouts():
+    port = serial.serial_for_url("loop://", timeout=0)
+    transport = SerialTransport(port)
+    assert transport._fd is None
+    endpoint = Endpoint(transport, make_framing("serial"))
+    endpoint.send(Sync(1))
+    assert recv_n(endpoint, 1) == [Sync(1)]
+    assert transport.recv(0.02) == []
+    endpoint.close()
+
+
+def test_can_pacing_keeps_receiving(monkeypatch):
+    """A paced send takes at least (frames - burst) / rate, and frames arriving meanwhile are kept."""
+    import time
+    channel = f"icd-{uuid.uuid4().hex}"
+    paced = CanTransport(open_can_bus(False, interface="virtual", channel=channel), max_rate=2000, burst=10)
+    other = CanTransport(open_can_bus(False, interface="virtual", channel=channel))
+    try:
+        other.send(make_framing("can").encode(Ack(1)))
+        start = time.monotonic()
+        paced.send(make_framing("can").encode(Sync(0)) * 210)
+        assert time.monotonic() - start >= (210 - 10) / 2000
+        assert paced.recv(0.1) == make_framing("can").encode(Ack(1))
+        assert len(other.recv(0.5)) == 210
+    finally:
+        paced.close()
+        other.close()

@@ -1,0 +1,128 @@
+"""The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one.
+
+Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
+3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import can
+import serial
+
+from harness import netns
+from harness.links import can_needs_private_netns
+from harness.profile import ProfileError, load_profile
+
+EXIT_BAD_INPUT, EXIT_BROKEN = 2, 3
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hil", description="IMU interface timing HIL bench")
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a profile against an FSW")
+    r.add_argument("profile", type=Path)
+    r.add_argument("--fsw", default="build49",
+                   help="build47 | build49 | ours | external (default build49)")
+    r.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
+    r.add_argument("--link", choices=("serial", "can"), default="serial")
+    r.add_argument("--classic-can", action="store_true", help="8-byte CAN frames with segmentation")
+    r.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
+    r.add_argument("--seed", type=int, help="default: the profile's")
+    r.add_argument("--duration", type=_positive, help="seconds of MET (default: the profile's)")
+    r.add_argument("--out", type=Path, help="output directory (default out/<profile name>)")
+    r.add_argument("--serial-url", help="pyserial URL for the harness end instead of a pty pair")
+    r.add_argument("--fsw-serial-url", default="", help="the FSW's end of --serial-url")
+    r.add_argument("--can-interface", help="python-can interface (overrides CAN_INTERFACE/config)")
+    r.add_argument("--can-channel", help="python-can channel (overrides CAN_CHANNEL/config)")
+    r.add_argument("--no-progress", action="store_true")
+    p = sub.add_parser("report", help="rescore a recorded run")
+    p.add_argument("mcap", type=Path)
+    p.add_argument("--out", type=Path, required=True)
+    return parser
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = _parser().parse_args(argv)        # bad arguments: argparse exits 2
+    if args.command == "run":
+        return _run(args, argv)
+    return _report(args)
+
+
+def _run(args: argparse.Namespace, argv: list[str]) -> int:
+    try:
+        profile = load_profile(args.profile)
+    except ProfileError as err:
+        print(f"hil: bad profile: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd:
+        print(f"hil: --fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.serial_url and args.link != "serial":
+        print("hil: --serial-url needs --link serial", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        if args.link == "can" and can_needs_private_netns(args.can_interface):
+            if os.environ.get(netns.NETNS_ENV) != "1":
+                return netns.reexec_in_private_netns(argv)   # this same command, inside
+            netns.prepare_loopback_multicast()
+    except netns.NetnsError as err:
+        print(f"hil: run broke: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    from harness.runner import RunOptions, run   # the heavy imports only once the input is good
+    options = RunOptions(
+        fsw=args.fsw_cmd or args.fsw, link=args.link, can_fd=not args.classic_can, clock=args.clock,
+        seed=args.seed, duration=args.duration, out_dir=args.out or Path("out") / profile.run.name,
+        serial_url=args.serial_url, fsw_serial_url=args.fsw_serial_url, can_interface=args.can_interface,
+        can_channel=args.can_channel, progress=not args.no_progress)
+    try:
+        result = run(profile, options)
+    except ValueError as err:             # includes icd.transport.LinkConfigError
+        print(f"hil: bad link or FSW configuration: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, netns.NetnsError, can.CanError, serial.SerialException) as err:
+        print(f"hil: run broke: cannot open the link: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from harness.runner import rescore
+    try:
+        result = rescore(args.mcap, args.out)
+    except ProfileError as err:
+        print(f"hil: bad profile in {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, ValueError, KeyError) as err:
+        print(f"hil: cannot read {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
+
+
+def _conclude(summary, exit_code: int, broken: str, outputs: dict[str, Path]) -> int:
+    if exit_code == EXIT_BROKEN:
+        print(f"hil: run broke: {broken}")
+    for c in summary.criteria:
+        if not c.passed:
+            print(f"hil: FAILED {c.name}")
+    if exit_code == 0:
+        print("hil: PASSED every criterion")
+    for name, path in outputs.items():
+        print(f"hil: {name}: {path}")
+    return exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

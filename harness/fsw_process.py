@@ -1,0 +1,92 @@
+"""The FSW under test as a child OS process: command line, link environment, orderly end."""
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+BUILTIN_FSWS = ("build47", "build49", "ours")
+EXTERNAL = "external"
+
+
+def fsw_command(fsw: str, serial_url: str = "") -> list[str] | None:
+    """argv for a built-in FSW name, None for "external", else a command string split by shlex.
+
+    A custom command may name the FSW's port as {serial_url}.
+    """
+    if fsw == EXTERNAL:
+        return None
+    if fsw in BUILTIN_FSWS:
+        return [sys.executable, "-m", f"fsw_under_test.{fsw}"]
+    argv = shlex.split(fsw.replace("{serial_url}", shlex.quote(serial_url) if serial_url else "''"))
+    if not argv:
+        raise ValueError("empty FSW command")
+    return argv
+
+
+def fsw_environment(link_env: dict[str, str], fsw_params: dict) -> dict[str, str]:
+    """The harness's environment plus the link variables and the profile's flight parameters."""
+    env = dict(os.environ)
+    env.update(link_env)
+    env["HIL_FSW_PARAMS"] = json.dumps(fsw_params)
+    # the FSW must find the bench's packages (icd) even when the harness runs from a checkout
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
+    return env
+
+
+@dataclass
+class FswProcess:
+    """A started FSW; ended only through its own pid (terminate, then kill after a grace period)."""
+    argv: list[str]
+    popen: subprocess.Popen
+    stderr_path: Path
+    _stderr: object = field(repr=False, default=None)
+
+    @classmethod
+    def start(cls, argv: list[str], env: dict[str, str], stderr_path: Path) -> "FswProcess":
+        stderr = open(stderr_path, "wb")
+        # own session: a terminal's Ctrl-C reaches the harness only, which then stops the FSW in order
+        popen = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=stderr,
+                                 stderr=stderr, start_new_session=True)
+        return cls(argv, popen, stderr_path, stderr)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        """Exit code once the process has ended, else None."""
+        return self.popen.poll()
+
+    def wait(self, timeout: float) -> int | None:
+        try:
+            return self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, grace_s: float = 3.0) -> int:
+        """Wait up to grace_s for a voluntary exit, then SIGTERM, then SIGKILL; return the exit code."""
+        code = self.wait(grace_s)
+        if code is None:
+            self.popen.terminate()
+            code = self.wait(grace_s)
+        if code is None:
+            self.popen.kill()
+            code = self.popen.wait()
+        if self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
+        return code
+
+    def stderr_tail(self, max_bytes: int = 2000) -> str:
+        """The end of the FSW's captured output, for crash reports."""
+        try:
+            data = self.stderr_path.read_bytes()
+        except OSError:
+            return ""
+        return data[-max_bytes:].decode("utf-8", "replace")

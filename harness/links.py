@@ -1,0 +1,229 @@
+"""Harness side of the link: pty / pyserial URL / python-can bus, and downlink fault injection.
+
+The harness opens its end before the FSW starts (nothing is missed) and hands the FSW its end
+through the environment (HIL_LINK, HIL_SERIAL_URL, HIL_CAN_FD, CAN_*).
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+
+import can
+import can.util
+import numpy as np
+import serial
+
+from harness import netns
+from harness.profile import FaultsSection
+from icd.framing import Frame, make_framing
+from icd.messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, ImuPull, Message, TrackerMessage
+from icd.transport import CanTransport, Endpoint, SerialTransport, open_can_bus, open_pty_pair
+
+UDP_MULTICAST = "udp_multicast"
+UDP_MULTICAST_GROUP = "239.74.163.2"   # python-can's IPv4 default group; the IPv6 one received nothing
+UDP_FRAMES_PER_S = float(os.environ.get("HIL_UDP_FRAMES_PER_S", 20_000))  # downlink pacing
+UDP_BURST = 64
+RECEIVE_BUFFER = 8 << 20               # bytes asked for the harness socket (capped by rmem_max)
+FAULT_STREAM = 0xFA17                  # RNG stream of the injector, apart from the scenario's
+
+
+@dataclass
+class HarnessLink:
+    """The harness's open end of the link and what the FSW needs to open the other end."""
+    kind: str                 # framing kind: "serial" | "canfd" | "can"
+    endpoint: Endpoint
+    fsw_env: dict[str, str]
+    fsw_serial_url: str = ""  # for "{serial_url}" in a custom FSW command
+    description: str = ""
+
+    pacer: "FramePacer | None" = None
+
+    def send(self, frames: list[Frame]) -> None:
+        if self.pacer is None:
+            self.endpoint.send_frames(frames)
+            return
+        for i in range(0, len(frames), self.pacer.burst):
+            chunk = frames[i:i + self.pacer.burst]
+            self.pacer.wait(len(chunk))
+            self.endpoint.send_frames(chunk)
+
+    def close(self) -> None:
+        self.endpoint.transport.close()
+
+
+@dataclass
+class FramePacer:
+    """Token bucket on downlink frames, for buses without flow control: udp_multicast drops what
+    overflows the receiver's socket buffer (about 256 frames by default), silently."""
+    frames_per_s: float
+    burst: int
+    _tokens: float = 0.0
+    _last: float = field(default_factory=time.perf_counter)
+
+    def wait(self, n: int) -> None:
+        now = time.perf_counter()
+        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.frames_per_s)
+        self._last = now
+        self._tokens -= n
+        if self._tokens < 0:
+            time.sleep(-self._tokens / self.frames_per_s)
+
+
+def open_serial_link(serial_url: str | None = None, fsw_serial_url: str = "") -> HarnessLink:
+    """A pty pair by default (FSW gets the slave path); else a pyserial URL (real port, socket://)."""
+    if serial_url is None:
+        master, slave_path = open_pty_pair()
+        transport, fsw_url, what = SerialTransport(master), slave_path, f"pty {slave_path}"
+    else:
+        port = serial.serial_for_url(serial_url, timeout=0)
+        transport, fsw_url, what = SerialTransport(port), fsw_serial_url, f"serial {serial_url}"
+    env = {"HIL_LINK": "serial", "HIL_SERIAL_URL": fsw_url}
+    return HarnessLink("serial", Endpoint(transport, make_framing("serial")), env, fsw_url, what)
+
+
+def configured_can_interface(interface: str | None) -> str | None:
+    """The python-can interface in force: explicit argument, can.rc, CAN_INTERFACE/CAN_CONFIG, config file."""
+    if interface:
+        return interface
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
+        found = source.get("interface") or source.get("bustype")
+        if found:
+            return found
+    return None
+
+
+def can_needs_private_netns(interface: str | None) -> bool:
+    """No interface configured means udp_multicast, which runs only in a private namespace."""
+    return configured_can_interface(interface) in (None, UDP_MULTICAST)
+
+
+def open_can_link(fd: bool = True, interface: str | None = None, channel: str | None = None) -> HarnessLink:
+    """A python-can bus configured the python-can way, explicit interface/channel winning."""
+    overrides: dict[str, str] = {}
+    if interface:
+        overrides["interface"] = interface
+    if channel:
+        overrides["channel"] = channel
+    if configured_can_interface(interface) in (None, UDP_MULTICAST):
+        netns.require_private()           # lo only, or nothing is sent
+        overrides.setdefault("interface", UDP_MULTICAST)
+        overrides.setdefault("channel", UDP_MULTICAST_GROUP)
+    bus = open_can_bus(fd, **overrides)
+    # only FSW output: udp_multicast hands a sender its own frames back, and a real bus has other nodes
+    bus.set_filters(_id_filters(UPLINK))
+    pacer = None
+    if overrides.get("interface") == UDP_MULTICAST:
+        _enlarge_receive_buffer(bus)
+        pacer = FramePacer(UDP_FRAMES_PER_S, UDP_BURST)
+    env = {"HIL_LINK": "can", "HIL_CAN_FD": "1" if fd else "0", "CAN_CONFIG": _fsw_can_config()}
+    env.update({f"CAN_{key.upper()}": str(value) for key, value in overrides.items()})
+    kind = "canfd" if fd else "can"
+    what = f"{kind} {overrides.get('interface', 'configured')} {overrides.get('channel', '')}".strip()
+    return HarnessLink(kind, Endpoint(CanTransport(bus), make_framing(kind)), env, "", what, pacer)
+
+
+def _id_filters(classes) -> list[dict]:
+    ids = {cls.CAN_ID for cls in classes} | (set(TRACKER_CAN_IDS.values()) if TrackerMessage in classes else set())
+    return [{"can_id": can_id, "can_mask": 0x7FF, "extended": False} for can_id in sorted(ids)]
+
+
+def _fsw_can_config() -> str:
+    """CAN_CONFIG for the FSW: the user's, plus filters that keep only harness frames, so its
+    own frames echoed back by udp_multicast never reach its decoder."""
+    try:
+        config = json.loads(os.environ.get("CAN_CONFIG") or "{}")
+    except json.JSONDecodeError:
+        config = {}
+    return json.dumps({**config, "can_filters": _id_filters(DOWNLINK)})
+
+
+def _enlarge_receive_buffer(bus: can.BusABC) -> None:
+    """udp_multicast drops a burst beyond its socket buffer (212,992 bytes by default, ~256 frames):
+    ask for RECEIVE_BUFFER bytes (the kernel caps it at net.core.rmem_max, no privilege needed)."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if isinstance(sock, socket.socket):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+
+
+# --- downlink fault injection --------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OutFrame:
+    """A downlink frame as injected: fault "" (clean), "corrupt", "duplicate", "garbage" or "drop"."""
+    frame: Frame
+    fault: str = ""
+
+    @property
+    def sent(self) -> bool:
+        return self.fault != "drop"
+
+
+@dataclass
+class DownlinkFaults:
+    """Corrupts, drops, duplicates, or (serial) prefixes garbage to data messages, never Sync/Stop.
+
+    Faults act on a message's whole transfer (all its classic-CAN segments), so each has one
+    defined effect on the receiver: a corrupted message fails exactly one check, a dropped one is
+    missing from the sequence, a duplicate arrives twice. Corruption flips one bit of the bytes
+    that carry the message (never padding, never a segment header, never into a serial delimiter).
+    """
+    faults: FaultsSection
+    kind: str
+    seed: int
+    rng: np.random.Generator = field(init=False)
+    counts: dict[str, int] = field(default_factory=lambda: dict(corrupt=0, drop=0, duplicate=0, garbage=0))
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng([self.seed, FAULT_STREAM])
+
+    @property
+    def active(self) -> bool:
+        f = self.faults
+        return max(f.corrupt_probability, f.drop_probability, f.duplicate_probability,
+                   f.garbage_probability) > 0
+
+    def apply(self, message: Message, frames: list[Frame]) -> list[OutFrame]:
+        if not self.active or not isinstance(message, (ImuPull, TrackerMessage)):
+            return [OutFrame(f) for f in frames]
+        draw = self.rng.random(4)     # always four draws: the stream does not depend on outcomes
+        f = self.faults
+        if draw[1] < f.drop_probability:
+            self.counts["drop"] += 1
+            return [OutFrame(fr, "drop") for fr in frames]
+        out = [OutFrame(fr) for fr in frames]
+        if draw[0] < f.corrupt_probability:
+            self.counts["corrupt"] += 1
+            i = int(self.rng.integers(len(out)))
+            out[i] = OutFrame(self._flip_bit(frames[i], i, message.size()), "corrupt")
+        if draw[2] < f.duplicate_probability:
+            self.counts["duplicate"] += 1
+            out += [OutFrame(fr, "duplicate") for fr in frames]
+        if draw[3] < f.garbage_probability and self.kind == "serial":
+            self.counts["garbage"] += 1
+            out.insert(0, OutFrame(Frame(None, self._garbage()), "garbage"))
+        return out
+
+    def _flip_bit(self, frame: Frame, index: int, size: int) -> Frame:
+        lo, hi = self._payload_span(len(frame.data), index, size)
+        data = bytearray(frame.data)
+        pos, bit = int(self.rng.integers(lo, hi)), int(self.rng.integers(8))
+        if self.kind == "serial" and data[pos] == 1 << bit:
+            bit = (bit + 1) % 8           # a zero byte would split the COBS frame in two
+        data[pos] ^= 1 << bit
+        return Frame(frame.arbitration_id, bytes(data), frame.is_fd)
+
+    def _payload_span(self, length: int, index: int, size: int) -> tuple[int, int]:
+        if self.kind == "serial":
+            return 0, length - 1                       # all but the 0x00 delimiter
+        if self.kind == "canfd":
+            return 0, size                             # the message, not the padding
+        return 1, 1 + min(7, size - 7 * index)         # classic: behind the header byte
+
+    def _garbage(self) -> bytes:
+        """1-16 non-zero bytes: they merge with the next frame, which must still be recovered."""
+        n = int(self.rng.integers(1, 17))
+        return bytes(self.rng.integers(1, 256, n, dtype=np.uint8))
+

@@ -1,0 +1,119 @@
+"""The `hil` command: exit codes, messages, and rescoring a recorded run."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from harness.cli import main
+
+GOOD = """
+[run]
+name = "cli-test"
+duration_s = 6.0
+start_met = 7000
+seed = 4
+
+[[criteria]]
+name = "no valid IMU sample rejected"
+metric = "rejected_samples"
+max = 0
+"""
+# a criterion no run can meet: a billion time-tagged samples in six seconds
+IMPOSSIBLE = GOOD + """
+[[criteria]]
+name = "impossible sample count"
+metric = "time_tag_samples"
+min = 1e9
+"""
+
+
+def _write(tmp: Path, text: str, name: str = "p.toml") -> str:
+    path = tmp / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_bad_profile_exits_2_naming_file_and_field(tmp_path, capsys):
+    path = _write(tmp_path, GOOD.replace("duration_s = 6.0", "duration_s = -6.0"), "bad.toml")
+    assert main(["run", path, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "run.duration_s" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_profile_field_exits_2(tmp_path, capsys):
+    path = _write(tmp_path, GOOD + "\n[imu_clock]\nrate_eror_ppm = 3\n")
+    assert main(["run", path, "--out", str(tmp_path / "o")]) == 2
+    assert "imu_clock.rate_eror_ppm" in capsys.readouterr().err
+
+
+def test_missing_profile_exits_2(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope.toml")]) == 2
+    assert "nope.toml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [
+    ["run", "p.toml", "--link", "usb"],
+    ["run", "p.toml", "--clock", "sundial"],
+    ["run", "p.toml", "--duration", "-3"],
+    ["run", "p.toml", "--seed", "x"],
+    ["report"],
+    ["fly"],
+])
+def test_bad_arguments_exit_2(args):
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+
+
+def test_unknown_fsw_name_exits_2(tmp_path, capsys):
+    assert main(["run", _write(tmp_path, GOOD), "--fsw", "build99"]) == 2
+    assert "build99" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def failing_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cli")
+    out = tmp / "out"
+    code = main(["run", _write(tmp, IMPOSSIBLE), "--fsw", "build49", "--out", str(out), "--no-progress"])
+    return code, out
+
+
+def test_failing_criterion_exits_1_and_is_named(failing_run, capsys):
+    code, out = failing_run
+    assert code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    results = {c["name"]: c["passed"] for c in summary["criteria"]}
+    assert results["impossible sample count"] is False
+    assert results["no valid IMU sample rejected"] is True
+
+
+def test_report_rescores_from_the_mcap_alone(failing_run, tmp_path, capsys):
+    code, out = failing_run
+    again = tmp_path / "rescored"
+    assert main(["report", str(out / "run.mcap"), "--out", str(again)]) == code
+    printed = capsys.readouterr().out
+    assert "FAILED impossible sample count" in printed and str(again) in printed
+    first, second = (json.loads((d / "summary.json").read_text()) for d in (out, again))
+    assert first["criteria"] == second["criteria"]
+    assert first["metrics"] == second["metrics"]
+    for name in ("junit.xml", "report.html"):
+        assert (again / name).is_file()
+
+
+def test_report_on_unreadable_file_exits_2(tmp_path, capsys):
+    bogus = tmp_path / "x.mcap"
+    bogus.write_bytes(b"not an mcap")
+    assert main(["report", str(bogus), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_fsw_that_cannot_start_breaks_the_run(tmp_path, capsys):
+    out = tmp_path / "o"
+    code = main(["run", _write(tmp_path, GOOD), "--fsw-cmd", str(tmp_path / "no-such-fsw"), "--out", str(out),
+                 "--no-progress"])
+    assert code == 3
+    printed = capsys.readouterr().out
+    assert "run broke" in printed and "no-such-fsw" in printed
+    assert "fsw_crash" in (out / "summary.json").read_text()

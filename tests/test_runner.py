@@ -1,0 +1,295 @@
+"""End-to-end runs: real FSW processes over real links (pty, udp_multicast in a private namespace).
+
+Truth comes from the scenario's own recorded truth and from the FSW's independent counters,
+never from the runner's bookkeeping.
+"""
+from __future__ import annotations
+
+import base64
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import netns
+from harness.profile import parse_profile
+from harness.run_data import load_run
+from harness.runner import RunOptions, run
+from icd.framing import Frame, make_framing
+from icd.messages import UPLINK, ImuPull, Sync, TrackerMessage
+
+ROOT = Path(__file__).resolve().parent.parent
+START = 5000
+PROFILE_TOML = f"""
+[run]
+name = "runner-test"
+duration_s = 12.0
+start_met = {START}
+seed = 11
+
+[imu_clock]
+rate_error_ppm = -500.0   # 10x the paper's drift: a stale/skip event every ~20 s
+
+[[criteria]]
+name = "no valid IMU sample rejected"
+metric = "rejected_samples"
+max = 0
+"""
+FAULTS_TOML = PROFILE_TOML + """
+[faults]
+corrupt_probability = 0.04
+drop_probability = 0.03
+duplicate_probability = 0.03
+garbage_probability = 0.03
+"""
+# An FSW that speaks the protocol through icd, publishes five seconds, then exits 3.
+CRASHER = """
+import sys
+from icd.messages import Ack, FswSecond, Hello, READY_SECOND, Sync
+from icd.transport import open_endpoint_from_env
+ep = open_endpoint_from_env()
+ep.send(Hello(b"crasher")); ep.send(Ack(READY_SECOND))
+acked = 0
+while True:
+    for m in ep.recv(0.5):
+        if isinstance(m, Sync):
+            ep.send(FswSecond(m.second, 100, 0, 0, 0, 0, 0, 0, float("nan"), float("nan")))
+            ep.send(Ack(m.second)); acked += 1
+            if acked == 5:
+                sys.exit(3)
+"""
+needs_unshare = pytest.mark.skipif(not netns.unshare_available(), reason="unshare -rn not permitted here")
+
+
+def _run(tmp: Path, toml: str = PROFILE_TOML, **options) -> tuple:
+    opts = dict(fsw="build49", out_dir=tmp, progress=False) | options
+    result = run(parse_profile(toml, "test.toml"), RunOptions(**opts))
+    return result, load_run(tmp / "run.mcap")
+
+
+def _cli(tmp: Path, *args: str, toml: str = PROFILE_TOML) -> subprocess.CompletedProcess:
+    (tmp / "p.toml").write_text(toml)
+    cmd = [sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), "--out", str(tmp / "out"),
+           "--no-progress", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def _down(data) -> dict:
+    frames = data.table("/bus/frames")
+    return {k: v[frames["direction"] == "down"] for k, v in frames.columns.items()}
+
+
+@pytest.fixture(scope="module")
+def serial_runs(tmp_path_factory):
+    """Seed 11 twice and seed 12 once, 12 s each, build49 over a pty pair."""
+    return [_run(tmp_path_factory.mktemp(f"serial{i}"), seed=seed) for i, seed in enumerate((11, 11, 12))]
+
+
+def test_outputs_written(serial_runs):
+    result, _ = serial_runs[0]
+    assert result.exit_code == 0, (result.broken_detail, result.summary.criteria)   # build49 passes
+    for name in ("run.mcap", "summary.json", "junit.xml", "report.html", "fsw.stderr.log"):
+        assert (result.out_dir / name).is_file(), name
+
+
+def test_same_seed_gives_identical_recording(serial_runs):
+    (_, a), (_, b), (_, c) = serial_runs
+    da, db = _down(a), _down(b)
+    for col in ("data", "met", "imu_clock", "fault"):
+        assert np.array_equal(da[col], db[col]), col
+    for topic in ("/truth/pull", "/truth/imu_message", "/fsw/sample", "/fsw/second"):
+        for col, values in a.table(topic).columns.items():
+            assert np.array_equal(values, b.table(topic)[col], equal_nan=values.dtype.kind == "f"), (topic, col)
+    assert not np.array_equal(a.table("/truth/pull")["met"], c.table("/truth/pull")["met"])
+
+
+def test_recording_matches_scenario_truth(serial_runs):
+    _, data = serial_runs[0]
+    truth, pulls = data.table("/truth/pull"), data.table("/bus/imu_pull")
+    assert len(truth) == 12 * 100
+    assert np.array_equal(pulls["pull_seq"], truth["pull_seq"])
+    assert np.allclose(pulls["met"], truth["met"], atol=1e-6)         # MET read at 1 us resolution
+    # the IMU clock recorded with each pull frame, against the IMU time at which the message it
+    # carried was sampled: later by (pull MET - sample MET) in IMU seconds (500 ppm of <= 20 ms)
+    msgs = data.table("/truth/imu_message")
+    tau_sample = msgs["imu_clock"][np.searchsorted(msgs["index"], truth["index"])]
+    down = _down(data)
+    pull_frame = np.isin(down["met"], truth["met"])
+    first = np.unique(down["met"][pull_frame], return_index=True)[1]
+    tau_pull = down["imu_clock"][pull_frame][first]
+    assert np.allclose(tau_pull - tau_sample, truth["met"] - truth["sample_met"], atol=1e-5)
+    acks = data.table("/fsw/ack")["second"]
+    assert set(range(START, START + 12)) <= set(acks.tolist())
+    assert len(data.table("/fsw/sample")) == 12 * 100
+
+
+def _decode_serial(frames: list[str]) -> tuple[list, int]:
+    decoder = make_framing("serial").decoder()
+    messages = [m for d in frames for m in decoder.feed(Frame(None, base64.b64decode(d)))]
+    return messages, decoder.corrupted
+
+
+def _gaps(pull_seqs: list[int], tracker_seqs: list[int]) -> int:
+    """Messages missing from the received sequences (duplicates ignored), as any receiver sees them."""
+    pulls = sorted(set(pull_seqs))
+    lost = pulls[-1] - pulls[0] + 1 - len(pulls)
+    trk = [s for i, s in enumerate(tracker_seqs) if i == 0 or s != tracker_seqs[i - 1]]
+    return lost + sum((b - a - 1) % 256 for a, b in zip(trk, trk[1:]))
+
+
+def test_fsw_counts_every_injected_fault(tmp_path):
+    result, data = _run(tmp_path, FAULTS_TOML)
+    assert result.exit_code in (0, 1), result.broken_detail
+    down = _down(data)
+    faults = {k: int(np.sum(down["fault"] == k)) for k in ("corrupt", "drop", "duplicate", "garbage")}
+    assert all(n > 0 for n in faults.values()), faults
+    delivered, corrupted = _decode_serial([d for d, f in zip(down["data"], down["fault"]) if f != "drop"])
+    dropped, _ = _decode_serial([d for d, f in zip(down["data"], down["fault"]) if f == "drop"])
+    # SYNC is never touched; every corrupted frame fails exactly one check; a drop never arrives
+    assert [m.second for m in delivered if isinstance(m, Sync)] == list(range(START, START + 12))
+    assert not [m for m in dropped if not isinstance(m, (ImuPull, TrackerMessage))]
+    assert corrupted == faults["corrupt"]
+    received = {m.pull_seq for m in delivered if isinstance(m, ImuPull)}
+    assert received.isdisjoint(m.pull_seq for m in dropped if isinstance(m, ImuPull))
+    # the FSW's own counters agree with what crossed the link
+    last = data.table("/fsw/second")
+    assert last["frames_corrupted"][-1] == faults["corrupt"]
+    expected_lost = _gaps([m.pull_seq for m in delivered if isinstance(m, ImuPull)],
+                          [m.seq for m in delivered if isinstance(m, TrackerMessage)])
+    assert expected_lost >= faults["drop"] // 2 and last["frames_lost"][-1] == expected_lost
+
+
+def test_fsw_crash_breaks_the_run(tmp_path):
+    cmd = f"{shlex.quote(sys.executable)} -c {shlex.quote(CRASHER)}"
+    result, data = _run(tmp_path, fsw=cmd, duration=30.0)
+    assert result.exit_code == 3
+    assert "code 3" in result.broken_detail
+    events = data.table("/run/events")
+    crash = [i for i, k in enumerate(events["kind"]) if k == "fsw_crash"]
+    assert len(crash) == 1 and events["details"][crash[0]]["exit_code"] == 3
+    assert data.table("/fsw/ack")["second"][1:].tolist() == list(range(START, START + 5))   # after READY
+    assert 5 <= len(data.table("/truth/second")) <= 7                  # data up to the crash
+    assert "crash" in (tmp_path / "summary.json").read_text().lower()
+    assert "crash" in (tmp_path / "report.html").read_text().lower()
+
+
+def test_silent_fsw_is_a_dead_link_and_is_ended(tmp_path):
+    pid_file = tmp_path / "fsw.pid"
+    silent = ("import os, time\nfrom icd.messages import Ack, Hello, READY_SECOND\n"
+              "from icd.transport import open_endpoint_from_env\n"
+              f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+              "ep = open_endpoint_from_env(); ep.send(Hello(b'mute')); ep.send(Ack(READY_SECOND))\n"
+              "time.sleep(600)\n")
+    cmd = f"{shlex.quote(sys.executable)} -c {shlex.quote(silent)}"
+    result, data = _run(tmp_path, fsw=cmd, duration=5.0, ack_timeout_s=1.0)
+    assert result.exit_code == 3 and "ACK(5000)" in result.broken_detail
+    assert "link_dead" in data.table("/run/events")["kind"].tolist()
+    with pytest.raises(ProcessLookupError):        # terminated through its own pid, and reaped
+        os.kill(int(pid_file.read_text()), 0)
+
+
+def test_realtime_paces_to_the_wall_clock(tmp_path):
+    result, data = _run(tmp_path, clock="realtime", duration=3.0)
+    assert result.exit_code in (0, 1), result.broken_detail
+    pacing = data.table("/run/pacing")
+    lag, latency = pacing["wall_lag"], pacing["fsw_latency"]
+    lag, latency = lag[np.isfinite(lag)], latency[np.isfinite(latency)]
+    assert len(lag) == 300 and np.median(lag) < 1e-3 and np.percentile(lag, 99) < 0.02
+    assert len(latency) >= 3 and np.all((latency > 0) & (latency < 1.0))
+    down = _down(data)
+    drift = (down["wall"] - down["wall"][0]) - (down["met"] - down["met"][0])
+    assert np.abs(drift).max() < 0.03
+
+
+def test_sigterm_closes_the_recording(tmp_path):
+    (tmp_path / "p.toml").write_text(PROFILE_TOML)
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--clock",
+                             "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 3, out + err
+    assert "interrupted" in out
+    data = load_run(tmp_path / "run.mcap")
+    assert data.complete
+    assert "interrupted" in data.table("/run/events")["kind"].tolist()
+    assert 1 <= len(data.table("/truth/second")) <= 6
+
+
+def _check_can_run(done: subprocess.CompletedProcess, out: Path, fd: bool) -> None:
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    data = load_run(out / "run.mcap")
+    frames = data.table("/bus/frames")
+    up = frames["direction"] == "up"
+    assert set(frames["can_id"][up].tolist()) <= {cls.CAN_ID for cls in UPLINK}
+    assert np.all(frames["is_fd"] == fd)
+    assert (np.all(frames["length"] == 8) if not fd else np.all(frames["length"] <= 64))
+    last = data.table("/fsw/second")
+    assert len(last) == 10 and last["frames_lost"][-1] == 0 and last["frames_corrupted"][-1] == 0
+    assert len(data.table("/fsw/sample")) == 10 * 100
+
+
+@needs_unshare
+@pytest.mark.parametrize("fd", [True, False], ids=["canfd", "classic"])
+def test_can_over_udp_multicast_in_private_namespace(tmp_path, fd):
+    args = ["--link", "can", "--duration", "10"] + ([] if fd else ["--classic-can"])
+    _check_can_run(_cli(tmp_path, *args), tmp_path / "out", fd)
+
+
+def _has_vcan() -> bool:
+    return any(name == "vcan0" for _, name in socket.if_nameindex())
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not _has_vcan(), reason="no SocketCAN vcan0 interface")
+def test_can_over_vcan(tmp_path):
+    done = _cli(tmp_path, "--link", "can", "--can-interface", "socketcan", "--can-channel", "vcan0",
+                "--duration", "10")
+    _check_can_run(done, tmp_path / "out", True)
+
+
+def _relay() -> tuple[int, callable]:
+    """A loopback TCP relay joining its first two clients: a null-modem cable for socket:// URLs."""
+    import threading
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(30)
+
+    def pipe(a: socket.socket, b: socket.socket) -> None:
+        while data := a.recv(65536):
+            b.sendall(data)
+        b.shutdown(socket.SHUT_WR)
+
+    def serve() -> None:
+        first, second = server.accept()[0], server.accept()[0]
+        for a, b in ((first, second), (second, first)):
+            threading.Thread(target=pipe, args=(a, b), daemon=True).start()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server.getsockname()[1], server.close
+
+
+def test_serial_url_over_a_socket_pair(tmp_path):
+    port, close = _relay()
+    try:
+        url = f"socket://127.0.0.1:{port}"
+        result, data = _run(tmp_path, serial_url=url, fsw_serial_url=url, duration=5.0)
+    finally:
+        close()
+    assert result.exit_code == 0, result.broken_detail
+    assert len(data.table("/fsw/sample")) == 500
+    assert data.table("/fsw/second")["frames_corrupted"][-1] == 0

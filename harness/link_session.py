@@ -17,11 +17,12 @@ from harness.fsw_process import FswProcess
 from harness.links import DownlinkFaults, HarnessLink
 from harness.recorder import RunRecorder
 from icd.framing import Frame
-from icd.messages import (READY_SECOND, Ack, FswSample, FswSecond, Hello, ImuPull, Message, Stop, Sync,
+from icd.messages import (READY_SECOND, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello, ImuPull, Message, Stop, Sync,
                           TrackerMessage, TRACKER_CAN_IDS)
 
 POLL_S = 0.05            # longest single wait, so a dead FSW is noticed quickly
-UPLINK_TOPICS = {Hello: "/fsw/hello", FswSample: "/fsw/sample", FswSecond: "/fsw/second", Ack: "/fsw/ack"}
+UPLINK_TOPICS = {Hello: "/fsw/hello", FswSample: "/fsw/sample", FswSecond: "/fsw/second", Ack: "/fsw/ack",
+                 FswAttitude: "/fsw/attitude", FswAttitudeCov: "/fsw/attitude_cov"}
 
 
 class Broken(Exception):

@@ -11,6 +11,15 @@ import struct
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
+# FSW_ATTITUDE status (bits: 4 IMU good, 2 tracker valid, 1 tracker used) and flags
+ATT_STATUS_GOOD = 7              # IMU and tracker good (the paper's 7)
+ATT_STATUS_TRACKER_REJECTED = 6  # IMU good, tracker rejected by the chi-square test (the paper's 6)
+ATT_STATUS_IMU_ONLY = 4          # IMU good, no valid tracker measurement
+ATT_STATUS_TRACKER_ONLY = 3      # gyro data lost: tracker-only mode
+ATT_STATUS_NO_DATA = 0
+ATT_RESET = 0x01                 # the filter was reset this second
+ATT_TRACKER_ONLY = 0x02          # tracker-only mode this second
+
 # --- S-SIRU constants (documented in docs/ICD.md) ---------------------------------------
 IMU_COUNTS_PER_S = 250_000          # time-tag clock
 IMU_COUNTS_PER_MESSAGE = 2_500      # one message every 10 ms of IMU time
@@ -272,8 +281,56 @@ class FswSecond(Message):
     )
 
 
+@dataclass(frozen=True, slots=True)
+class FswAttitude(Message):
+    """One per major frame from the 1 Hz attitude task: the estimate at the end of the second."""
+    second: int
+    status: int
+    flags: int
+    accepted: int
+    rejected: int
+    epoch: float
+    q: tuple[int, int, int, int]
+    rate: tuple[float, float, float]
+    bias: tuple[float, float, float]
+
+    NAME = "FSW_ATTITUDE"
+    CAN_ID = 0x220
+    LAYOUT = (
+        Field("second", "I", doc="major frame"),
+        Field("status", "B", doc="ATT_STATUS_*: 7 IMU and tracker good, 6 tracker rejected (chi-square)"),
+        Field("flags", "B", doc="ATT_* bits: filter reset this second, tracker-only mode"),
+        Field("accepted", "B", doc="tracker measurements accepted this second"),
+        Field("rejected", "B", doc="tracker measurements rejected by the gate this second"),
+        Field("epoch", "d", unit="s", doc="MET the estimate applies to"),
+        Field("q", "i", 4, QUATERNION_LSB, "", "attitude q_BI x, y, z, w (scalar last, Hamilton)"),
+        Field("rate", "f", 3, 1.0, "rad/s", "body rate estimate x, y, z"),
+        Field("bias", "f", 3, 1.0, "deg/h", "gyro bias estimate, body axes x, y, z"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FswAttitudeCov(Message):
+    """One per major frame after FSW_ATTITUDE: covariance, innovation and alignment estimate."""
+    second: int
+    cov: tuple[float, float, float, float, float, float]
+    innovation: tuple[float, float, float]
+    chi2: float
+    misalignment: tuple[float, float, float]
+
+    NAME = "FSW_ATT_COV"
+    CAN_ID = 0x221
+    LAYOUT = (
+        Field("second", "I", doc="major frame"),
+        Field("cov", "f", 6, 1.0, "", "covariance diagonal: attitude error x, y, z (rad^2), bias x, y, z ((deg/h)^2)"),
+        Field("innovation", "f", 3, 1.0, "rad", "latest tracker innovation, body axes (NaN if none)"),
+        Field("chi2", "f", doc="its chi-square value (NaN if none)"),
+        Field("misalignment", "f", 3, 1.0, "arcsec", "AST2-vs-AST1 misalignment estimate, AST2 axes (NaN if none)"),
+    )
+
+
 DOWNLINK = (ImuPull, TrackerMessage, Sync, Stop)
-UPLINK = (Ack, Hello, FswSample, FswSecond)
+UPLINK = (Ack, Hello, FswSample, FswSecond, FswAttitude, FswAttitudeCov)
 ALL_MESSAGES = DOWNLINK + UPLINK
 
 

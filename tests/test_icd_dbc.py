@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from icd.dbc import DBC_PATH, dbc_text
 from icd.framing import make_framing
-from icd.messages import (ACCEL_LSB_M_S, ALL_MESSAGES, GYRO_LSB_RAD, QUATERNION_LSB, FswSample, FswSecond,
+from icd.messages import (ACCEL_LSB_M_S, ALL_MESSAGES, GYRO_LSB_RAD, QUATERNION_LSB, FswAttitude, FswSample, FswSecond,
                           Hello, ImuMessage, ImuPull, TrackerMessage)
 from icd_strategies import message_of
 
@@ -26,7 +26,8 @@ def test_committed_dbc_is_current():
 def test_frames_are_canfd_with_padded_lengths(db):
     expected = {"IMU_PULL": (0x100, 48), "AST1": (0x110, 48), "AST2": (0x111, 48), "SYNC": (0x7F0, 6),
                 "STOP": (0x7F3, 6), "ACK": (0x7F1, 6), "HELLO": (0x7F2, 32), "FSW_SAMPLE": (0x200, 32),
-                "FSW_SECOND": (0x210, 48)}
+                "FSW_SECOND": (0x210, 48),
+                "FSW_ATTITUDE": (0x220, 64), "FSW_ATT_COV": (0x221, 64)}
     assert {m.name: (m.frame_id, m.length) for m in db.messages} == expected
     assert all(m.is_fd for m in db.messages)
 
@@ -46,6 +47,12 @@ def _physical(msg) -> dict[str, float]:
         return out | {f"cov_{i}": c for i, c in enumerate(msg.cov)}
     if isinstance(msg, Hello):
         return {f"name_{i}": b for i, b in enumerate(msg.name)}
+    if isinstance(msg, FswAttitude):
+        out = {"second": msg.second, "status": msg.status, "flags": msg.flags, "accepted": msg.accepted,
+               "rejected": msg.rejected, "epoch": msg.epoch}
+        out.update({f"q_{i}": q * QUATERNION_LSB for i, q in enumerate(msg.q)})
+        out.update({f"rate_{i}": r for i, r in enumerate(msg.rate)})
+        return out | {f"bias_{i}": b for i, b in enumerate(msg.bias)}
     out = {}
     for name, value in msg.to_dict().items():
         if isinstance(value, tuple):

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from icd.framing import Frame, make_framing
-from icd.messages import (ALL_MESSAGES, Ack, FswSample, FswSecond, Hello, ImuPull, Stop, Sync,
+from icd.messages import (ALL_MESSAGES, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello, ImuPull, Stop, Sync,
                           TRACKER_CAN_IDS, TrackerMessage)
 from icd_strategies import any_message, message_of
 
@@ -141,7 +141,8 @@ def test_serial_unknown_id_is_corrupted():
 
 # message sizes (CRC included) and the CAN FD data length each is padded to, worked by hand
 FD_LENGTHS = {ImuPull: (38, 48), TrackerMessage: (34, 48), Sync: (6, 6), Stop: (6, 6), Ack: (6, 6),
-              Hello: (26, 32), FswSample: (32, 32), FswSecond: (36, 48)}
+              Hello: (26, 32), FswSample: (32, 32), FswSecond: (36, 48),
+              FswAttitude: (58, 64), FswAttitudeCov: (58, 64)}
 
 
 @pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.NAME)

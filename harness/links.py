@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import socket
-import time
 from dataclasses import dataclass, field
 
 import can
@@ -24,8 +23,6 @@ from icd.transport import CanTransport, Endpoint, SerialTransport, open_can_bus,
 
 UDP_MULTICAST = "udp_multicast"
 UDP_MULTICAST_GROUP = "239.74.163.2"   # python-can's IPv4 default group; the IPv6 one received nothing
-UDP_FRAMES_PER_S = float(os.environ.get("HIL_UDP_FRAMES_PER_S", 20_000))  # downlink pacing
-UDP_BURST = 64
 RECEIVE_BUFFER = 8 << 20               # bytes asked for the harness socket (capped by rmem_max)
 FAULT_STREAM = 0xFA17                  # RNG stream of the injector, apart from the scenario's
 
@@ -39,37 +36,12 @@ class HarnessLink:
     fsw_serial_url: str = ""  # for "{serial_url}" in a custom FSW command
     description: str = ""
 
-    pacer: "FramePacer | None" = None
-
     def send(self, frames: list[Frame]) -> None:
-        if self.pacer is None:
-            self.endpoint.send_frames(frames)
-            return
-        for i in range(0, len(frames), self.pacer.burst):
-            chunk = frames[i:i + self.pacer.burst]
-            self.pacer.wait(len(chunk))
-            self.endpoint.send_frames(chunk)
+        # udp_multicast has no flow control: icd's CanTransport paces it and drains while it waits
+        self.endpoint.send_frames(frames)
 
     def close(self) -> None:
         self.endpoint.transport.close()
-
-
-@dataclass
-class FramePacer:
-    """Token bucket on downlink frames, for buses without flow control: udp_multicast drops what
-    overflows the receiver's socket buffer (about 256 frames by default), silently."""
-    frames_per_s: float
-    burst: int
-    _tokens: float = 0.0
-    _last: float = field(default_factory=time.perf_counter)
-
-    def wait(self, n: int) -> None:
-        now = time.perf_counter()
-        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.frames_per_s)
-        self._last = now
-        self._tokens -= n
-        if self._tokens < 0:
-            time.sleep(-self._tokens / self.frames_per_s)
 
 
 def open_serial_link(serial_url: str | None = None, fsw_serial_url: str = "") -> HarnessLink:
@@ -114,15 +86,13 @@ def open_can_link(fd: bool = True, interface: str | None = None, channel: str | 
     bus = open_can_bus(fd, **overrides)
     # only FSW output: udp_multicast hands a sender its own frames back, and a real bus has other nodes
     bus.set_filters(_id_filters(UPLINK))
-    pacer = None
     if overrides.get("interface") == UDP_MULTICAST:
         _enlarge_receive_buffer(bus)
-        pacer = FramePacer(UDP_FRAMES_PER_S, UDP_BURST)
     env = {"HIL_LINK": "can", "HIL_CAN_FD": "1" if fd else "0", "CAN_CONFIG": _fsw_can_config()}
     env.update({f"CAN_{key.upper()}": str(value) for key, value in overrides.items()})
     kind = "canfd" if fd else "can"
     what = f"{kind} {overrides.get('interface', 'configured')} {overrides.get('channel', '')}".strip()
-    return HarnessLink(kind, Endpoint(CanTransport(bus), make_framing(kind)), env, "", what, pacer)
+    return HarnessLink(kind, Endpoint(CanTransport(bus), make_framing(kind)), env, "", what)
 
 
 def _id_filters(classes) -> list[dict]:

@@ -1,0 +1,77 @@
+"""Time-tag accuracy of our window-bracket corrector against Build 4.9, on every bench profile.
+
+Feeds the scenario's pulls (in process, no link) to both FSWs and scores each published tag
+against the emulator's true sampling MET, after the profile's warm-up. noisy_bus loses 1 % of
+the pulls (its dropped + corrupted frames). Also prints ours' CPU cost per message and its
+published drift. Usage: python bench/corrector_accuracy.py [--seeds N] [profile names...]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fsw_under_test.build49 import Build49     # noqa: E402
+from fsw_under_test.ours import Ours           # noqa: E402
+from harness.profile import Profile, load_profile   # noqa: E402
+from harness.scenario import Scenario          # noqa: E402
+from icd.messages import SAMPLE_TAG_VALID, ImuPull  # noqa: E402
+
+LOST = {"noisy_bus": 0.01}
+
+
+def score(profile: Profile, lost: float) -> dict:
+    """RMS / max tag error after warm-up for both FSWs, ours' seconds of CPU and last drift."""
+    fsws, cpu = {"ours": Ours(), "build4.9": Build49()}, {"ours": 0.0, "build4.9": 0.0}
+    errors = {name: [] for name in fsws}
+    rng, drift, messages = np.random.default_rng(7), float("nan"), 0
+    warm_end = profile.run.start_met + profile.scoring.warmup_s
+    for frame in Scenario(profile).major_frames():
+        t = frame.truth
+        truth = dict(zip(t.msg_index.tolist(), t.msg_sample_met))
+        index_of = dict(zip(t.pull_seq.tolist(), t.pull_index.tolist()))
+        pulls = [(e.message, e.message.imu_message) for e in frame.events if isinstance(e.message, ImuPull)]
+        pulls = [p for p in pulls if rng.random() >= lost]
+        messages += t.messages_in_second
+        for name, fsw in fsws.items():
+            start = time.process_time()
+            for pull, imu in pulls:
+                fsw.on_pull(pull, imu)
+            report = fsw.end_of_second(frame.second)
+            cpu[name] += time.process_time() - start
+            if name == "ours":
+                drift = report.drift_ppm
+            if frame.second >= warm_end:
+                errors[name] += [s.time_tag - truth[index_of[s.pull_seq]] for s in report.samples
+                                 if s.flags & SAMPLE_TAG_VALID and index_of[s.pull_seq] in truth]
+    out = {name: (float(np.sqrt(np.mean(np.square(e)))), float(np.max(np.abs(e)))) for name, e in errors.items()}
+    return {**out, "us_per_msg": {n: 1e6 * c / messages for n, c in cpu.items()}, "drift": drift}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("profiles", nargs="*", help="names in profiles/ (default: all)")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds per profile (the profile's, then +1...)")
+    args = parser.parse_args()
+    names = args.profiles or sorted(p.stem for p in (ROOT / "profiles").glob("*.toml"))
+    print(f"{'profile':16s} {'seed':>4s} {'ours RMS':>10s} {'ours max':>10s} {'4.9 RMS':>10s} {'4.9 max':>10s}"
+          f" {'ratio':>7s} {'ours us/msg':>11s} {'4.9 us/msg':>10s} {'drift ppm':>10s}")
+    for name in names:
+        base = load_profile(ROOT / "profiles" / f"{name}.toml")
+        for k in range(args.seeds):
+            profile = base.model_copy(update={"run": base.run.model_copy(update={"seed": base.run.seed + k})})
+            r = score(profile, LOST.get(name, 0.0))
+            (o_rms, o_max), (b_rms, b_max) = r["ours"], r["build4.9"]
+            print(f"{name:16s} {profile.run.seed:4d} {o_rms * 1e6:8.2f}us {o_max * 1e6:8.1f}us {b_rms * 1e6:8.1f}us"
+                  f" {b_max * 1e6:8.1f}us {b_rms / o_rms:6.0f}x {r['us_per_msg']['ours']:11.1f}"
+                  f" {r['us_per_msg']['build4.9']:10.1f} {r['drift']:10.4f}")
+
+
+if __name__ == "__main__":
+    main()

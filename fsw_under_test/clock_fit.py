@@ -1,0 +1,294 @@
+"""Window-bracket fit: the IMU clock -> MET mapping from every bus window constraint.
+
+What the bus tells us. A pull at MET B that reads a new message m, after a pull at MET A that read
+an older one, proves put_m in (A, B] (a skipped message shares the window of the one read after
+it; a stale pull moves A forward: nothing was put in its window). The put is the sampling instant
+plus the ICD latency L plus a delay d >= 0, so with t(tau) the MET of IMU time tau:
+    A - L - d < t(tau_m) <= B - L - d.
+The upper edge is hard; the lower one is soft by d. Far from the pull grid both edges are slack and
+say nothing; they bind only in a burst and its MET.0108 tail, every ~200 s.
+
+Estimator. Maximum likelihood over a sliding window (the last `window_s` of MET) of the exact
+interval-censored likelihood P(A < put <= B) with an exponential put delay of unknown mean mu:
+    log P = log(1 - exp(-(B - e)/mu))            if e >= A   (e = t(tau) + L: a log barrier at B)
+          = -(A - e)/mu + log(1 - exp(-(B - A)/mu)) if e < A (the put was delayed past A)
+It is concave in the clock model, so Newton with a feasibility-keeping line search finds the
+optimum; mu is re-estimated between Newton solves (1-D concave problem, weak prior), which makes
+the fit valid from zero jitter (mu -> floor: the brackets become hard) to heavy jitter. The
+clock model is t(tau) = M_a + (tau - tau_a) + c0 + c1 v + c2 v^2 (v: IMU time from the newest
+data, in units of SCALE_S): offset, rate and rate drift, so a wandering drift rate is tracked
+and between bursts the estimate coasts on the fitted rate. Why not the alternatives: a hard
+interval (set-membership) filter is wrong with delay jitter (its lower bounds are soft); a
+Gaussian filter with moment matching needs mu known; a particle filter costs too much per message.
+
+Cost and memory. Only constraints within a margin of the current prediction are stored (they
+are the only ones with a non-negligible likelihood gradient), plus the tightest upper and lower
+one of each second whatever the margin (so a wrong start-up estimate cannot throw away the burst
+that corrects it), in a fixed-capacity ring buffer; the fit runs at Sync, and only when new
+near-binding constraints arrived. Per message: one polynomial evaluation and a few comparisons.
+Limits: the first burst alone fixes the offset but hardly the rate (within a burst the rate is
+confounded with mu), so tags are good from the second burst on; the rate-drift prior
+(drift_sigma_ppm_per_h) trades noise against tracking a wander much faster than the thermal one.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from icd.messages import IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, IMU_NOMINAL_LATENCY_S
+
+MESSAGE_PERIOD_S = IMU_COUNTS_PER_MESSAGE / IMU_COUNTS_PER_S   # IMU seconds between messages
+SCALE_S = 100.0          # time unit of the polynomial (conditioning)
+MINOR_FRAME_S = 0.01     # nominal window width (drift period = one window lost or gained)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    latency_s: float = IMU_NOMINAL_LATENCY_S
+    met_resolution_s: float = 1.0e-6      # pull MET quantisation: brackets widened by half of it
+    window_s: float = 900.0               # constraints older than this (MET) leave the fit
+    capacity: int = 12_000                # ring buffer of binding constraints
+    margin_s: float = 5.0e-5              # keep a constraint this close (plus 5 mu and 4 sigma)
+    margin_cap_s: float = 1.0e-3          # ... unless 4 sigma exceeds this
+    rate_sigma_ppm: float = 300.0         # prior on the rate error (centred on 0)
+    drift_sigma_ppm_per_h: float = 1.5    # prior on the rate drift (centred on 0)
+    delay_prior_mean_s: float = 1.0e-4    # prior on mu: pseudo-observations of the put delay
+    delay_prior_count: float = 0.3
+    delay_min_s: float = 2.0e-7
+    delay_max_s: float = 4.0e-3
+    newton_iterations: int = 15
+    delay_iterations: int = 8
+
+
+class ConstraintBuffer:
+    """Fixed-capacity ring of bracket constraints: IMU time u and the bracket (lo, hi] of delta."""
+
+    def __init__(self, capacity: int) -> None:
+        self.u = np.zeros(capacity)
+        self.lo = np.zeros(capacity)
+        self.hi = np.zeros(capacity)
+        self.met = np.zeros(capacity)
+        self.size = 0
+        self._next = 0
+
+    def add(self, u: float, lo: float, hi: float, met: float) -> None:
+        i = self._next
+        self.u[i], self.lo[i], self.hi[i], self.met[i] = u, lo, hi, met
+        self._next = (i + 1) % len(self.u)
+        self.size = min(self.size + 1, len(self.u))
+
+    def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        keep = self.met[:self.size] >= since_met
+        return self.u[:self.size][keep], self.lo[:self.size][keep], self.hi[:self.size][keep]
+
+
+def bracket_terms(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float):
+    """Log-likelihood of each bracket and its first and second derivatives in delta."""
+    z_hi = lam * (hi - delta)
+    pushed = delta < lo
+    q = np.exp(-z_hi) / -np.expm1(-z_hi)                   # 1 / expm1(z_hi), overflow-free
+    value = np.where(pushed, lam * (delta - lo) + np.log(-np.expm1(-lam * (hi - lo))),
+                     np.log(-np.expm1(-z_hi)))
+    d1 = np.where(pushed, lam, -lam * q)
+    d2 = np.where(pushed, 0.0, -lam * lam * q * (1.0 + q))
+    return value, d1, d2
+
+
+def delay_score(delta, lo, hi, lam: float, k: float, s: float) -> tuple[float, float]:
+    """d/dlam and d2/dlam2 of the log-likelihood (with a Gamma prior k log lam - s lam)."""
+    pushed = delta < lo
+    x = np.where(pushed, hi - lo, hi - delta)
+    q = np.exp(-lam * x) / -np.expm1(-lam * x)
+    g = float(np.sum(x * q) - np.sum(np.where(pushed, lo - delta, 0.0))) + k / lam - s
+    h = -float(np.sum(x * x * q * (1.0 + q))) - k / lam ** 2
+    return g, h
+
+
+class WindowBracketFit:
+    """Causal, bounded-memory estimate of the MET of each IMU message's sampling instant."""
+
+    def __init__(self, config: FitConfig = FitConfig()) -> None:
+        self.cfg = config
+        self.buffer = ConstraintBuffer(config.capacity)
+        self.beta = np.zeros(3)            # c0, c1, c2 of delta(v), v = (u - u_ref) / SCALE_S
+        self.cov = np.full((3, 3), np.nan)
+        self.u_ref = 0.0
+        self.delay_mean_s = config.delay_prior_mean_s
+        self.anchor: tuple[float, float] | None = None   # (tau_a, M_a)
+        self._lower_met: float | None = None             # last pull that read an older message
+        self._last_tau: float | None = None
+        self._margin = config.margin_s
+        self.tag_sigma_s = math.inf                      # Laplace 1-sigma of the tag a second ahead
+        self._fresh = 0
+        self._last_met = 0.0
+        self._tightest: list = [math.inf, None, -math.inf, None]   # slack_hi, row, slack_lo, row
+
+    # --- per pull ----------------------------------------------------------------------
+    def observe(self, pull_met: float, tau: float, is_new: bool, n_skipped: int = 0) -> None:
+        """One pull: its MET, the IMU time of the message it read, new or stale, skips."""
+        if self.anchor is None:
+            self.anchor = (tau, pull_met - self.cfg.latency_s - MINOR_FRAME_S / 2)
+            self.u_ref = 0.0
+        if is_new and (self._last_tau is None or tau > self._last_tau):
+            first = n_skipped if self._last_tau is None else round((tau - self._last_tau) / MESSAGE_PERIOD_S) - 1
+            for j in range(max(first, 0), -1, -1):
+                self._bracket(tau - j * MESSAGE_PERIOD_S, self._lower_met, pull_met)
+            self._last_tau = tau
+        self._lower_met = pull_met
+        self._last_met = pull_met
+
+    def _bracket(self, tau: float, lower_met: float | None, upper_met: float) -> None:
+        tau_a, met_a = self.anchor
+        u = tau - tau_a
+        base = met_a + u + self.cfg.latency_s
+        half = self.cfg.met_resolution_s / 2
+        hi = upper_met - base + half
+        lo = hi - 1.0 if lower_met is None else lower_met - base - half
+        row = (u, lo, hi, upper_met)
+        pred = self._delta(u)
+        if hi - pred < self._margin + 5 * self.delay_mean_s or lo - pred > -self._margin:
+            self.buffer.add(*row)
+            self._fresh += 1
+            return
+        # Far from binding under the current estimate; the tightest of each second is kept
+        # anyway, so a wrong estimate (start-up) cannot discard the constraints that correct it.
+        if hi - pred < self._tightest[0]:
+            self._tightest[0], self._tightest[1] = hi - pred, row
+        if lo - pred > self._tightest[2]:
+            self._tightest[2], self._tightest[3] = lo - pred, row
+
+    # --- per second ----------------------------------------------------------------------
+    def update(self) -> None:
+        """Refit (at Sync) when new binding constraints arrived: a warm-started Newton solve
+        for the clock model, then one re-estimate of the delay mean (it converges over seconds)."""
+        for row in {self._tightest[1], self._tightest[3]} - {None}:
+            self.buffer.add(*row)
+        self._tightest = [math.inf, None, -math.inf, None]
+        if self._fresh == 0 or self.anchor is None:
+            return
+        self._fresh = 0
+        u, lo, hi = self.buffer.recent(self._last_met - self.cfg.window_s)
+        self._recentre(float(u.max()))
+        x = self._design(u)
+        self._newton(x, lo, hi)
+        self._fit_delay(x @ self.beta, lo, hi)
+        self._set_margin()
+
+    def _design(self, u: np.ndarray) -> np.ndarray:
+        v = (u - self.u_ref) / SCALE_S
+        return np.column_stack([np.ones_like(v), v, v * v])
+
+    def _recentre(self, u_ref: float) -> None:
+        d = (u_ref - self.u_ref) / SCALE_S
+        c0, c1, c2 = self.beta
+        self.beta = np.array([c0 + c1 * d + c2 * d * d, c1 + 2 * c2 * d, c2])
+        self.u_ref = u_ref
+
+    def _prior(self) -> np.ndarray:
+        """Information (diagonal) of the zero-centred priors on offset, rate and rate drift: the
+        offset's (1 s) only keeps the Hessian invertible before the first burst."""
+        s_rate = self.cfg.rate_sigma_ppm * 1e-6 * SCALE_S
+        s_drift = self.cfg.drift_sigma_ppm_per_h * 1e-6 / 3600.0 / 2 * SCALE_S ** 2
+        return np.array([1.0, s_rate ** -2, s_drift ** -2])
+
+    def _objective(self, beta, x, lo, hi, lam, info) -> tuple[float, np.ndarray, np.ndarray]:
+        value, d1, d2 = bracket_terms(x @ beta, lo, hi, lam)
+        f = float(value.sum()) - 0.5 * float(info @ beta ** 2)
+        g = x.T @ d1 - info * beta
+        h = (x * d2[:, None]).T @ x - np.diag(info)
+        return f, g, h
+
+    def _newton(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        lam = 1.0 / self.delay_mean_s
+        info = self._prior()
+        beta = self._feasible(self.beta, x, hi)
+        f, g, h = self._objective(beta, x, lo, hi, lam, info)
+        for _ in range(self.cfg.newton_iterations):
+            step = -np.linalg.solve(h, g)
+            dx = x @ step
+            room = np.where(dx > 0, (hi - x @ beta) / np.where(dx > 0, dx, 1.0), np.inf)
+            alpha = min(1.0, 0.99 * float(room.min()))
+            while alpha > 1e-12:
+                f_new, g_new, h_new = self._objective(beta + alpha * step, x, lo, hi, lam, info)
+                if f_new >= f + 1e-4 * alpha * float(g @ step):
+                    break
+                alpha *= 0.5
+            else:
+                break
+            beta, f, g, h = beta + alpha * step, f_new, g_new, h_new
+            if float(np.abs(alpha * dx).max()) < 1e-9:
+                break
+        self.beta = beta
+        self.cov = np.linalg.inv(-h)
+
+    @staticmethod
+    def _feasible(beta: np.ndarray, x: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Shift the offset down until every upper edge is strictly respected."""
+        excess = float((x @ beta - hi).max())
+        if excess < -1e-9:
+            return beta
+        return beta - np.array([excess + 1e-7, 0.0, 0.0])
+
+    def _fit_delay(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        cfg = self.cfg
+        k, s = cfg.delay_prior_count, cfg.delay_prior_count * cfg.delay_prior_mean_s
+        lam_min, lam_max = 1.0 / cfg.delay_max_s, 1.0 / cfg.delay_min_s
+        lam = 1.0 / self.delay_mean_s
+        for _ in range(cfg.delay_iterations):
+            g, h = delay_score(delta, lo, hi, lam, k, s)
+            new = min(max(lam - g / h, lam / 4), lam * 4, lam_max)
+            new = max(new, lam_min)
+            if abs(new - lam) < 1e-4 * lam:
+                lam = new
+                break
+            lam = new
+        self.delay_mean_s = 1.0 / lam
+
+    def _set_margin(self) -> None:
+        """Margin for storing constraints: base + 4 sigma of the prediction a second ahead."""
+        v = (self._last_u() + 1.0 - self.u_ref) / SCALE_S
+        xv = np.array([1.0, v, v * v])
+        self.tag_sigma_s = math.sqrt(max(float(xv @ self.cov @ xv), 0.0))
+        spread = 4.0 * self.tag_sigma_s
+        # an estimate uncertain by more than a millisecond cannot tell binding from slack
+        self._margin = self.cfg.margin_s + (spread if spread < self.cfg.margin_cap_s else 0.0)
+
+    def _last_u(self) -> float:
+        """IMU time of the newest message, from the anchor."""
+        return 0.0 if self.anchor is None else (self._last_tau or 0.0) - self.anchor[0]
+
+    # --- outputs -------------------------------------------------------------------------
+    def _delta(self, u: float | np.ndarray):
+        v = (u - self.u_ref) / SCALE_S
+        c0, c1, c2 = self.beta
+        return c0 + v * (c1 + v * c2)
+
+    def met_of(self, tau: float | np.ndarray):
+        """MET of the sampling instant of the message(s) with unwrapped IMU time tau."""
+        tau_a, met_a = self.anchor
+        u = np.asarray(tau, float) - tau_a
+        return met_a + u + self._delta(u)
+
+    @property
+    def calibrated(self) -> bool:
+        """The fit has locked on the clock: its tag uncertainty is well below a window."""
+        return 4.0 * self.tag_sigma_s < self.cfg.margin_cap_s
+
+    @property
+    def rate_error_ppm(self) -> float:
+        """IMU clock rate error dtau/dt - 1 at the newest message, ppm (negative: IMU slow)."""
+        v = (self._last_u() - self.u_ref) / SCALE_S
+        slope = (self.beta[1] + 2.0 * self.beta[2] * v) / SCALE_S
+        return (1.0 / (1.0 + slope) - 1.0) * 1e6
+
+    @property
+    def drift_period_s(self) -> float:
+        """MET for the IMU clock to lose or gain one 10 ms window (the burst spacing)."""
+        ppm = abs(self.rate_error_ppm)
+        return MINOR_FRAME_S / (ppm * 1e-6) if ppm > 0 else math.inf
+
+    def state_size(self) -> int:
+        """Numbers held: constant whatever the run length (the ring buffer is preallocated)."""
+        return 4 * len(self.buffer.u) + self.beta.size + self.cov.size + 8

@@ -1,0 +1,168 @@
+"""The window-bracket time-tag corrector (fsw_under_test.clock_fit, .ours) against emulator truth.
+
+Runs feed the real scenario's pulls to the FSW objects in process (the link is not under test
+here) and compare each published time tag with the true sampling MET of the message read.
+"""
+from __future__ import annotations
+
+import math
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsw_under_test.build49 import Build49
+from fsw_under_test.clock_fit import FitConfig, WindowBracketFit, bracket_terms
+from fsw_under_test.ours import Ours
+from harness.profile import Profile, load_profile, parse_profile
+from harness.scenario import Scenario
+from icd.messages import SAMPLE_TAG_VALID, ImuPull
+
+PROFILES = Path(__file__).resolve().parents[1] / "profiles"
+LOST_PULL_PROBABILITY = 0.01     # noisy-bus emulation in process: dropped + corrupted frames
+SCORED_S = 300.0                 # profile runs are cut this long after their warm-up (test time)
+
+
+@dataclass
+class Tags:
+    second: np.ndarray      # second of each tagged sample
+    error: np.ndarray       # FSW tag - true sampling MET, s
+    drift_ppm: np.ndarray   # per second, as published
+
+
+def run(fsws: list, profile: Profile, duration_s: float | None = None, lost: float = 0.0) -> list[Tags]:
+    """Feed the same pulls to every FSW; per FSW, the tag errors of all tagged samples."""
+    rng = np.random.default_rng(7)
+    rows = [([], [], []) for _ in fsws]
+    for frame in Scenario(profile).major_frames(duration_s):
+        t = frame.truth
+        sample_met = dict(zip(t.msg_index.tolist(), t.msg_sample_met))
+        index_of = dict(zip(t.pull_seq.tolist(), t.pull_index.tolist()))
+        pulls = [e.message for e in frame.events if isinstance(e.message, ImuPull)]
+        pulls = [p for p in pulls if rng.random() >= lost]
+        for fsw, (sec, err, drift) in zip(fsws, rows):
+            for pull in pulls:
+                fsw.on_pull(pull, pull.imu_message)
+            report = fsw.end_of_second(frame.second)
+            drift.append(report.drift_ppm)
+            for s in report.samples:
+                if s.flags & SAMPLE_TAG_VALID and index_of[s.pull_seq] in sample_met:
+                    sec.append(frame.second)
+                    err.append(s.time_tag - sample_met[index_of[s.pull_seq]])
+    return [Tags(np.array(s), np.array(e), np.array(d)) for s, e, d in rows]
+
+
+def rms_after_warmup(tags: Tags, profile: Profile) -> float:
+    keep = tags.second >= profile.run.start_met + profile.scoring.warmup_s
+    return float(np.sqrt(np.mean(tags.error[keep] ** 2)))
+
+
+# --- the likelihood against its closed form ---------------------------------------------
+
+def test_bracket_terms_match_the_exponential_delay_probability():
+    """log P(lo < delta + d <= hi), d ~ Exp(mu), from the CDF directly; derivatives by differences."""
+    mu, lo, hi = 1.1e-4, np.full(5, -0.004), np.full(5, 0.006)
+    delta = np.array([-0.0045, -0.0041, 0.0, 0.0055, 0.00599])
+    cdf = lambda x: np.where(x > 0, 1.0 - np.exp(-np.maximum(x, 0.0) / mu), 0.0)
+    value, d1, d2 = bracket_terms(delta, lo, hi, 1.0 / mu)
+    np.testing.assert_allclose(value, np.log(cdf(hi - delta) - cdf(lo - delta)), rtol=1e-9, atol=1e-12)
+    h = 1e-9
+    v_plus, d1_plus, _ = bracket_terms(delta + h, lo, hi, 1.0 / mu)
+    v_minus, d1_minus, _ = bracket_terms(delta - h, lo, hi, 1.0 / mu)
+    np.testing.assert_allclose(d1, (v_plus - v_minus) / (2 * h), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(d2, (d1_plus - d1_minus) / (2 * h), rtol=1e-3, atol=1.0)
+
+
+# --- accuracy and Build 4.9 on the bench's profiles --------------------------------------
+
+PROFILE_LIMITS_S = {          # ours, RMS after the profile's warm-up
+    "paper_burst": 10e-6,
+    "fast_clock": 12e-6,      # 7-10 us over seeds; the tail precedes the burst here
+    "zero_jitter": 5e-6,
+    "rollover_stress": 15e-6,
+    "noisy_bus": 50e-6,       # warm-up 250 s: scored from one burst on, before the second
+}
+
+
+@pytest.fixture(scope="module", params=sorted(PROFILE_LIMITS_S))
+def profile_run(request):
+    profile = load_profile(PROFILES / f"{request.param}.toml")
+    lost = LOST_PULL_PROBABILITY if request.param == "noisy_bus" else 0.0
+    duration = min(profile.run.duration_s, profile.scoring.warmup_s + SCORED_S)
+    ours, b49 = run([Ours(), Build49()], profile, duration, lost=lost)
+    return request.param, profile, ours, b49
+
+
+def test_ours_within_limit_and_never_worse_than_build49(profile_run):
+    name, profile, ours, b49 = profile_run
+    rms, rms49 = rms_after_warmup(ours, profile), rms_after_warmup(b49, profile)
+    assert rms <= PROFILE_LIMITS_S[name], f"{name}: ours {rms * 1e6:.2f} us RMS"
+    assert rms <= rms49, f"{name}: ours {rms * 1e6:.2f} us, Build 4.9 {rms49 * 1e6:.2f} us"
+
+
+def true_rate_ppm(profile: Profile, elapsed_s: np.ndarray) -> np.ndarray:
+    """dtau/dt - 1 of the profile's IMU clock, elapsed_s after its first sample."""
+    c = profile.imu_clock
+    phase = 2 * np.pi * elapsed_s / c.wander_period_s + np.radians(c.wander_phase_deg)
+    return c.rate_error_ppm + c.wander_ppm * np.sin(phase)
+
+
+def test_published_drift_matches_the_profile_clock(profile_run):
+    name, profile, ours, _ = profile_run
+    end = len(ours.drift_ppm) - profile.imu_clock.initial_phase_s
+    assert ours.drift_ppm[-1] == pytest.approx(true_rate_ppm(profile, np.array(end)), abs=0.1)
+
+
+def test_tracks_a_wander_four_times_the_default():
+    """2 ppm of thermal wander (default 0.5): the tags stay within tens of microseconds and the
+    published rate follows the true rate (closer as the window fills with bursts)."""
+    profile = parse_profile('[run]\nname = "wander"\nduration_s = 1000.0\n'
+                            '[imu_clock]\nwander_ppm = 2.0\nwander_phase_deg = 0.0\n')
+    (tags,) = run([Ours()], profile)
+    after = tags.second >= profile.run.start_met + 450
+    assert np.sqrt(np.mean(tags.error[after] ** 2)) < 25e-6
+    elapsed = np.arange(len(tags.drift_ppm)) + 1.0 - profile.imu_clock.initial_phase_s
+    true_ppm = true_rate_ppm(profile, elapsed)
+    error = np.abs(tags.drift_ppm - true_ppm)
+    assert error[elapsed > 300].max() < 0.5 and error[elapsed > 750].max() < 0.05
+    assert np.ptp(true_ppm[elapsed > 300]) > 0.7      # the wander really moved that much
+
+
+# --- causality and bounded memory --------------------------------------------------------
+
+def test_tags_of_a_second_do_not_depend_on_later_data():
+    profile = parse_profile('[run]\nname = "causal"\nduration_s = 250.0\nseed = 11\n')
+    (full,) = run([Ours()], profile, 250.0)
+    (cut,) = run([Ours()], profile, 220.0)
+    n = len(cut.error)
+    assert np.all(full.second[:n] == cut.second) and full.second[n] > cut.second[-1]
+    np.testing.assert_array_equal(full.error[:n], cut.error)
+
+
+def test_state_stays_bounded_over_a_long_run():
+    profile = parse_profile('[run]\nname = "long"\nduration_s = 600.0\n[imu_clock]\nrate_error_ppm = -150.0\n')
+    fsw = Ours(FitConfig(capacity=1500, window_s=300.0))     # bursts every 67 s
+    sizes, sizes_state = [], []
+    for i, frame in enumerate(Scenario(profile).major_frames()):
+        for e in frame.events:
+            if isinstance(e.message, ImuPull):
+                fsw.on_pull(e.message, e.message.imu_message)
+        fsw.end_of_second(frame.second)
+        if i in (250, 599):
+            sizes.append(len(pickle.dumps(fsw)))
+            sizes_state.append(fsw.fit.state_size())
+    assert fsw.fit.buffer.size == 1500           # the ring is full: older constraints overwritten
+    assert sizes_state[0] == sizes_state[1]
+    assert abs(sizes[1] - sizes[0]) < 0.01 * sizes[0]
+    assert abs(fsw.fit.rate_error_ppm + 150.0) < 1.0
+
+
+def test_fit_is_uncalibrated_until_it_has_seen_a_burst():
+    fit = WindowBracketFit()
+    for k in range(1, 201):                          # 2 s of clean windows, no burst
+        fit.observe(10_000 + 0.01 * k, 0.01 * k - 0.0055, True)
+        if k % 100 == 0:
+            fit.update()
+    assert not fit.calibrated and math.isfinite(float(fit.met_of(1.0)))

@@ -1,4 +1,5 @@
-"""The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one.
+"""The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
+`hil montecarlo PROFILE --seeds N ...` runs a profile over N seeds and reports the ensemble.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -42,7 +43,31 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="rescore a recorded run")
     p.add_argument("mcap", type=Path)
     p.add_argument("--out", type=Path, required=True)
+    _montecarlo_parser(sub)
     return parser
+
+
+def _montecarlo_parser(sub) -> None:
+    m = sub.add_parser("montecarlo", help="run a profile over N seeds (devices from its [dispersions])")
+    m.add_argument("profile", type=Path)
+    m.add_argument("--fsw", default="build49", help="build47 | build49 | ours | external (default build49)")
+    m.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
+    m.add_argument("--seeds", type=_count, required=True, help="number of seeds")
+    m.add_argument("--first-seed", type=int, default=1)
+    m.add_argument("--jobs", type=_count, default=2, help="runs at a time (default 2)")
+    m.add_argument("--link", choices=("serial", "can"), default="serial")
+    m.add_argument("--classic-can", action="store_true")
+    m.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
+    m.add_argument("--duration", type=_positive, help="seconds of MET per run (default: the profile's)")
+    m.add_argument("--out", type=Path, help="output directory (default out/montecarlo-<profile name>)")
+    m.add_argument("--no-progress", action="store_true")
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
 
 
 def _positive(text: str) -> float:
@@ -57,18 +82,28 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)        # bad arguments: argparse exits 2
     if args.command == "run":
         return _run(args, argv)
+    if args.command == "montecarlo":
+        return _montecarlo(args)
     return _report(args)
 
 
-def _run(args: argparse.Namespace, argv: list[str]) -> int:
+def _profile_and_fsw(args: argparse.Namespace):
+    """The profile, or None after explaining why the profile or --fsw is bad."""
     try:
         profile = load_profile(args.profile)
     except ProfileError as err:
         print(f"hil: bad profile: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return None
     if args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd:
         print(f"hil: --fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)",
               file=sys.stderr)
+        return None
+    return profile
+
+
+def _run(args: argparse.Namespace, argv: list[str]) -> int:
+    profile = _profile_and_fsw(args)
+    if profile is None:
         return EXIT_BAD_INPUT
     if args.serial_url and args.link != "serial":
         print("hil: --serial-url needs --link serial", file=sys.stderr)
@@ -96,6 +131,35 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         print(f"hil: run broke: cannot open the link: {err}", file=sys.stderr)
         return EXIT_BROKEN
     return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
+    profile = _profile_and_fsw(args)
+    if profile is None:
+        return EXIT_BAD_INPUT
+    from harness.montecarlo import MonteCarloOptions, montecarlo
+    options = MonteCarloOptions(
+        profile_path=args.profile, out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
+        fsw=args.fsw, fsw_cmd=args.fsw_cmd, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs,
+        link=args.link, classic_can=args.classic_can, clock=args.clock, duration=args.duration,
+        progress=not args.no_progress)
+    try:
+        ensemble, outputs = montecarlo(profile, options)
+    except KeyboardInterrupt:
+        print("hil: Monte Carlo interrupted", file=sys.stderr)
+        return EXIT_BROKEN
+    for c in ensemble.criteria:
+        print(f"hil: {c['passed_runs']}/{c['runs']} runs passed {c['name']}")
+    for r in ensemble.runs:
+        if r["broken"]:
+            print(f"hil: seed {r['seed']} broke (exit {r['exit_code']}): see {r['out_dir']}/hil.log")
+    nees = ensemble.consistency.get("nees", {})
+    if nees.get("samples"):
+        print(f"hil: ensemble NEES {nees['mean']:.3f} in [{nees['effective_bound_low']:.3f}, "
+              f"{nees['effective_bound_high']:.3f}]: {'inside' if nees['mean_in_effective_bounds'] else 'OUTSIDE'}")
+    for name, path in outputs.items():
+        print(f"hil: {name}: {path}")
+    return ensemble.exit_code
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -29,6 +29,7 @@ class RunSection(_Section):
 
 class ScoringSection(_Section):
     warmup_s: float = Field(default=0.0, ge=0)
+    attitude_warmup_s: float | None = Field(default=None, ge=0)   # attitude metrics; None: warmup_s
 
 
 class ImuClockSection(_Section):
@@ -112,6 +113,18 @@ class FaultsSection(_Section):
     garbage_probability: float = Field(default=0.0, ge=0, le=1)   # serial: junk bytes before a frame
 
 
+class DispersionsSection(_Section):
+    """1-sigma dispersions (Gaussian, zero mean) added per seed to the nominal device errors above,
+    for Monte Carlo: each seed draws its own devices (harness.dispersions). Per gyro / per term."""
+    gyro_bias_deg_h: float = Field(default=0.0, ge=0)
+    gyro_scale_factor_ppm: float = Field(default=0.0, ge=0)
+    gyro_asym_scale_factor_ppm: float = Field(default=0.0, ge=0)
+    gyro_misalignment_arcsec: float = Field(default=0.0, ge=0)      # each du, dv
+    tracker_misalignment_arcsec: float = Field(default=0.0, ge=0)   # each axis of each tracker
+    imu_clock_rate_error_ppm: float = Field(default=0.0, ge=0)
+    initial_attitude_deg: float = Field(default=0.0, ge=0)          # each axis, about the nominal
+
+
 class Criterion(_Section):
     metric: str
     max: float | None = None
@@ -146,6 +159,7 @@ class Profile(_Section):
     accels: AccelSection = AccelSection()
     trackers: TrackersSection = TrackersSection()
     faults: FaultsSection = FaultsSection()
+    dispersions: DispersionsSection | None = None
     fsw_params: dict[str, float | list[float]] = {}
     criteria: tuple[Criterion, ...] = ()
     source: str = ""   # the TOML text, kept for the record

@@ -117,7 +117,9 @@ TRACKER_COLS = (Col("name", "str"), Col("epoch_met", "float"), Col("tag_met", "f
                 Col("q_true", "float", 4), Col("valid", "bool"))
 SECOND_COLS = (Col("second", "int"), Col("messages", "int", doc="IMU messages in this second"),
                Col("stale", "int"), Col("skipped", "int"),
-               Col("gyro_bias_deg_h", "float", 4))
+               Col("gyro_bias_deg_h", "float", 4),
+               Col("bias_body_deg_h", "float", 3, "body-frame gyro bias truth (true axes, working gyros), deg/h"),
+               Col("ast2_rel_misalignment_arcsec", "float", 3, "AST2-vs-AST1 true misalignment, AST2 axes"))
 
 
 # --- icd messages -----------------------------------------------------------------------

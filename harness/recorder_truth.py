@@ -46,6 +46,11 @@ def _mean_rates(known: dict, n_current: int) -> np.ndarray:
     return rates[len(t) - n_current:]
 
 
+def _vector(t, name: str) -> np.ndarray:
+    """A (3,) truth as one row; NaN when the SecondTruth predates the field."""
+    return np.asarray(getattr(t, name, np.full(3, np.nan)), float).reshape(1, 3)
+
+
 def truth_tables(t, prev: dict | None) -> tuple[list[Table], dict]:
     cur = _messages(t)
     known = _joined(prev, cur)
@@ -62,7 +67,9 @@ def truth_tables(t, prev: dict | None) -> tuple[list[Table], dict]:
            "q_true": np.asarray(t.trk_q_true, float).reshape(-1, 4), "valid": t.trk_valid}
     second = {"second": [t.second], "messages": [t.messages_in_second],
               "stale": [int(np.sum(t.pull_stale))], "skipped": [int(np.sum(t.pull_skipped))],
-              "gyro_bias_deg_h": np.asarray(t.gyro_bias_deg_h, float).reshape(1, 4)}
+              "gyro_bias_deg_h": np.asarray(t.gyro_bias_deg_h, float).reshape(1, 4),
+              "bias_body_deg_h": _vector(t, "bias_body_deg_h"),
+              "ast2_rel_misalignment_arcsec": _vector(t, "ast2_rel_misalignment_arcsec")}
     tables = [("/truth/second", rt.SECOND_COLS, np.array([float(t.second)]), second),
               ("/truth/pull", rt.PULL_COLS, np.asarray(t.pull_met, float), pulls),
               ("/truth/imu_message", rt.IMU_MESSAGE_COLS, cur["sample_met"], msgs),

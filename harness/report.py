@@ -1,11 +1,17 @@
-"""Run reports: summary.json (machine), junit.xml (CI), report.html (people; self-contained)."""
+"""Run reports: summary.json (machine), junit.xml (CI), report.html (people; self-contained), and,
+when the FSW published attitude, attitude_series.npz (the per-second joined series of
+harness.attitude_series, which Monte Carlo aggregates without reloading the MCAP)."""
 from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
+
+from harness.attitude_series import AttitudeSeries, load_attitude_series
 from harness.plots import all_figures
+from harness.plots_attitude import attitude_figures
 from harness.report_html import render_html
 from harness.run_data import RunData
 from harness.scoring import Summary, run_start
@@ -53,5 +59,24 @@ def write_reports(run: RunData, summary: Summary, out_dir: str | Path) -> dict[s
     paths["junit"].write_bytes(junit_xml(summary))
     start = run_start(run)
     t0 = start + float(summary.metrics.get("warmup_s") or 0.0)
-    paths["report"].write_text(render_html(run, summary, all_figures(run, start, t0)))
+    series = load_attitude_series(run)
+    att_figures = None
+    if series is not None:
+        paths["attitude_series"] = out / ATTITUDE_SERIES
+        save_series(series, paths["attitude_series"])
+        att_t0 = float(summary.metrics.get("attitude_scored_from_met") or t0)
+        att_figures = attitude_figures(series, start, att_t0)
+    paths["report"].write_text(render_html(run, summary, all_figures(run, start, t0), att_figures))
     return paths
+
+
+ATTITUDE_SERIES = "attitude_series.npz"
+
+
+def save_series(series: AttitudeSeries, path: Path) -> None:
+    np.savez_compressed(path, **series.arrays())
+
+
+def load_series(path: str | Path) -> AttitudeSeries:
+    with np.load(path) as data:
+        return AttitudeSeries(**{k: data[k] for k in data.files})

@@ -48,7 +48,29 @@ def _metadata(run: RunData) -> str:
     return "".join(parts)
 
 
-def render_html(run: RunData, summary: Summary, figures: dict[str, bytes]) -> str:
+def _figures(figures: dict[str, bytes]) -> str:
+    return "".join(f"<h3>{escape(name)}</h3><img alt=\"{escape(name)}\" "
+                   f"src=\"data:image/png;base64,{base64.b64encode(png).decode()}\">"
+                   for name, png in figures.items())
+
+
+ATTITUDE_KEYS = ("attitude_error_rms_arcsec", "attitude_error_max_arcsec", "bias_error_max_deg_h",
+                 "bias_error_slope_max_deg_h_per_h", "bias_within_3sigma_fraction", "nees_mean", "nees_bound_low",
+                 "nees_bound_high", "nees_effective_bound_low", "nees_effective_bound_high", "nis_mean",
+                 "nis_bound_low", "nis_bound_high", "tracker_rejections_pct", "attitude_status_seconds",
+                 "tracker_only_seconds", "attitude_resets", "misalignment_error_max_arcsec")
+
+
+def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
+    if figures is None:
+        return ""
+    rows = [(k, summary.metrics.get(k)) for k in ATTITUDE_KEYS]
+    return ("<h2>Attitude filter</h2><table>" + _rows(rows) + "</table>"
+            f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
+
+
+def render_html(run: RunData, summary: Summary, figures: dict[str, bytes],
+                attitude_figures: dict[str, bytes] | None = None) -> str:
     verdict = "BROKEN" if summary.broken else ("PASS" if summary.passed else "FAIL")
     head = (f'<div class="banner {"pass" if summary.passed else "fail"}">{verdict}: '
             f"{escape(summary.profile)} — FSW {escape(summary.fsw)}, link {escape(summary.link)}, "
@@ -57,12 +79,10 @@ def render_html(run: RunData, summary: Summary, figures: dict[str, bytes]) -> st
         head += f'<div class="broken">Run broken: {escape(summary.broken)}</div>'
     info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
             f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
-    figs = "".join(f"<h3>{escape(name)}</h3><img alt=\"{escape(name)}\" "
-                   f"src=\"data:image/png;base64,{base64.b64encode(png).decode()}\">"
-                   for name, png in figures.items())
+    figs = _figures(figures)
     metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
     title = escape(f"HIL run {summary.profile} {verdict}")
     return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
             f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}"
-            f"<h2>Figures</h2>{figs}<h2>Metrics</h2>{metrics}{_metadata(run)}"
+            f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(run)}"
             "</body></html>")

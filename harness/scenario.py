@@ -7,7 +7,7 @@ stream comes from SeedSequence(seed).spawn, so the same profile and seed give id
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
@@ -17,6 +17,7 @@ from devices.ssiru import ImuBatch, Ssiru
 from devices.star_tracker import StarTracker, TrackerBatch
 from icd.messages import IMU_COUNTS_PER_S, TIME_TAG_MODULUS, ImuPull, Message
 
+from harness.dispersions import body_bias_deg_h, disperse, relative_misalignment_arcsec
 from harness.profile import Profile
 
 CHUNK_S = 20
@@ -60,6 +61,11 @@ class SecondTruth:
     att_q: np.ndarray
     att_rate: np.ndarray
     gyro_bias_deg_h: np.ndarray
+    # body-frame gyro bias (3,) deg/h: least squares of the 4 true biases on the TRUE axes of the
+    # gyros still working (dead/stuck excluded; NaN below 3), at the second's last message read
+    bias_body_deg_h: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    # AST2-vs-AST1 true misalignment (3,) arcsec in AST2 axes (what Eq 2's q_err measures)
+    ast2_rel_misalignment_arcsec: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
 
 @dataclass
@@ -95,9 +101,13 @@ class _Buffer:
 
 
 class Scenario:
+    """With a [dispersions] section, the devices are drawn per seed (harness.dispersions):
+    self.profile is then the seed's dispersed profile and self.drawn the offsets drawn."""
+
     def __init__(self, profile: Profile, seed: int | None = None, chunk_s: int = CHUNK_S) -> None:
-        self.profile = profile
         self.seed = profile.run.seed if seed is None else seed
+        self.nominal = profile
+        self.profile, self.drawn = disperse(profile, self.seed)
         self.chunk_s = chunk_s
         self.start = int(profile.run.start_met)
 
@@ -123,6 +133,8 @@ class _Run:
         self.trackers = [StarTracker(name, sections[name], self.motion, self.start, np.random.default_rng(ss))
                          for name, ss in zip(TRACKER_NAMES, trk_ss) if sections[name].enabled]
         self.buffer = _Buffer()
+        self.rel_misalignment = relative_misalignment_arcsec(profile.trackers.ast1.misalignment_arcsec,
+                                                             profile.trackers.ast2.misalignment_arcsec)
         pre = self.bus.pulls(self.start - 1, 1)      # the frame before start_met: its last read
         self._cover(pre.met[-1])
         self.prev_index = int(self.bus.read(pre.met[-1:], self.buffer.put, self.buffer.first)[0])
@@ -175,6 +187,7 @@ class _Run:
         sample = buf.sample[m_rows]
         att_met = second + np.arange(1, 11) / 10.0
         att_q = self.motion.attitude(att_met).as_quat()
+        last = index[rows.stop - 1] - buf.first
         return SecondTruth(
             second=second, pull_seq=seq[rows], pull_met=pulls.met[rows], pull_index=pull_idx,
             pull_stale=pull_idx == prev[rows], pull_skipped=np.maximum(pull_idx - prev[rows] - 1, 0),
@@ -189,7 +202,17 @@ class _Run:
             trk_valid=np.array([b.valid[j] for _, b, j in trk], bool),
             att_met=att_met, att_q=np.where(att_q[:, 3:] < 0, -att_q, att_q),
             att_rate=self.motion.body_rate(att_met),
-            gyro_bias_deg_h=buf.bias[index[rows.stop - 1] - buf.first])
+            gyro_bias_deg_h=buf.bias[last],
+            bias_body_deg_h=body_bias_deg_h(buf.bias[last], self.imu.gyros.axes, self._working(buf.sample[last])),
+            ast2_rel_misalignment_arcsec=self.rel_misalignment.copy())
+
+    def _working(self, met: float) -> np.ndarray:
+        """Gyros whose output still follows the rate at met (dead or stuck ones do not)."""
+        use = np.ones(4, bool)
+        for f in self.imu.gyros.failures:
+            if f.mode in ("dead", "stuck") and met >= f.met:
+                use[f.gyro] = False
+        return use
 
 
 def _tracker_deliveries(batches: list[TrackerBatch], nominal: np.ndarray) -> list[tuple[int, TrackerBatch, int]]:

@@ -22,6 +22,10 @@ Link (whole run): frames_corrupted, frames_lost (FSW-reported), frames_corrupted
 Pacing: realtime_factor (sim s / wall s), pacing_jitter_ms (std of the pull lag) and
   pacing_lag_max_ms (realtime only), fsw_latency_ms_p50/_p99 (SYNC -> ACK wall time).
 Also: warmup_s, scored_from_met.
+Attitude (score_attitude; only when the FSW published /fsw/attitude, else absent): after the
+attitude warm-up (profile [scoring] attitude_warmup_s, default warmup_s): attitude and bias errors,
+NEES / NIS with their chi-square intervals, tracker acceptance, status and modes, misalignment;
+plus attitude_warmup_s, attitude_scored_from_met.
 """
 from __future__ import annotations
 
@@ -31,8 +35,9 @@ from typing import Sequence
 
 import numpy as np
 
-from harness import score_counts, score_timing
-from harness.profile import Criterion
+from harness import score_attitude, score_counts, score_timing
+from harness.attitude_series import load_attitude_series
+from harness.profile import Criterion, ProfileError, parse_profile
 from harness.run_data import RunData, load_run  # noqa: F401  (load_run re-exported: ARCHITECTURE.md)
 
 BREAKING_EVENTS = ("fsw_crash", "link_dead", "interrupted")
@@ -77,6 +82,9 @@ def _json_safe(value):
     if isinstance(value, np.bool_):
         return bool(value)
     return value
+
+
+json_safe = _json_safe      # public name for other report writers (harness.ensemble)
 
 
 def run_start(run: RunData) -> float:
@@ -154,9 +162,29 @@ def _info(run: RunData, info: dict | None) -> dict:
             "link": str(meta.get("link", "")), "clock": str(meta.get("clock", "")), "seed": seed}
 
 
+def recorded_attitude_warmup(run: RunData) -> float | None:
+    """[scoring] attitude_warmup_s of the profile recorded with the run (None if absent)."""
+    try:
+        return parse_profile(run.metadata.get("profile_text", ""), "recording").scoring.attitude_warmup_s
+    except ProfileError:
+        return None
+
+
+def attitude_metrics(run: RunData, start: float, warmup_s: float, attitude_warmup_s: float | None) -> dict:
+    if not run.has("/fsw/attitude"):
+        return {}
+    warm = attitude_warmup_s if attitude_warmup_s is not None else recorded_attitude_warmup(run)
+    warm = warmup_s if warm is None else warm
+    out = {"attitude_warmup_s": warm, "attitude_scored_from_met": start + warm}
+    out.update(score_attitude.attitude_metrics(load_attitude_series(run), start + warm))
+    return out
+
+
 def score(run: RunData, criteria: Sequence[Criterion] = (), warmup_s: float = 0.0, *,
-          wall_seconds: float | None = None, info: dict | None = None) -> Summary:
-    """info overrides the metadata's profile_name / fsw / link / clock / seed."""
+          wall_seconds: float | None = None, info: dict | None = None,
+          attitude_warmup_s: float | None = None) -> Summary:
+    """info overrides the metadata's profile_name / fsw / link / clock / seed; attitude_warmup_s
+    None: the recorded profile's [scoring] attitude_warmup_s, else warmup_s."""
     t0 = run_start(run) + warmup_s
     sim_seconds = float(len(run.table("/truth/second")))
     wall = score_counts.wall_span(run) if wall_seconds is None else wall_seconds
@@ -168,6 +196,7 @@ def score(run: RunData, criteria: Sequence[Criterion] = (), warmup_s: float = 0.
     metrics.update(score_counts.burst_counts(run, t0))
     metrics.update(score_counts.drift_metrics(run, t0))
     metrics.update(score_counts.realtime_metrics(run, sim_seconds, wall))
+    metrics.update(attitude_metrics(run, run_start(run), warmup_s, attitude_warmup_s))
     results = evaluate(criteria, metrics)
     broken = broken_reason(run)
     passed = broken is None and all(r.passed for r in results)

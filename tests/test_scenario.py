@@ -105,7 +105,8 @@ def test_truth_fields_are_the_architecture_contract():
     assert names == ["second", "pull_seq", "pull_met", "pull_index", "pull_stale", "pull_skipped",
                      "msg_index", "msg_time_tag", "msg_sample_met", "msg_put_met", "msg_read_by",
                      "msg_body_angle", "msg_imu_clock", "messages_in_second", "trk_name", "trk_epoch_met",
-                     "trk_tag_met", "trk_q_true", "trk_valid", "att_met", "att_q", "att_rate", "gyro_bias_deg_h"]
+                     "trk_tag_met", "trk_q_true", "trk_valid", "att_met", "att_q", "att_rate", "gyro_bias_deg_h",
+                     "bias_body_deg_h", "ast2_rel_misalignment_arcsec"]
 
 
 def test_1000_s_in_well_under_5_s():

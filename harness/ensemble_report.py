@@ -1,0 +1,128 @@
+"""Monte Carlo report files: ensemble.json, junit.xml (one case per criterion with its pass rate,
+failing if any run failed it; a broken-runs case; the ensemble NEES case when attitude data exist)
+and ensemble.html (self-contained: tables, NEES per run and per second with their intervals,
+final error spread against the filter's sigma)."""
+from __future__ import annotations
+
+import base64
+import io
+import xml.etree.ElementTree as ET
+from html import escape
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from harness.ensemble import Ensemble, RunOutcome  # noqa: E402
+from harness.report_html import CSS, _fmt, _rows  # noqa: E402
+
+DPI = 80
+
+
+def junit_cases(e: Ensemble) -> list[tuple[str, str | None]]:
+    cases = []
+    for c in e.criteria:
+        rate = c["pass_rate"] or 0.0
+        failure = None if c["passed_runs"] == c["runs"] else f"passed {c['passed_runs']} of {c['runs']} runs"
+        cases.append((f"{c['name']} (pass rate {100 * rate:.0f} %)", failure))
+    broken = [r["seed"] for r in e.runs if r["broken"]]
+    cases.append(("every run completed", f"broken seeds: {broken}" if broken else None))
+    nees = e.consistency.get("nees", {})
+    if nees.get("samples"):
+        ok = nees["mean_in_effective_bounds"] == 1
+        cases.append((f"ensemble NEES mean {nees['mean']:.3g} inside its 95 % interval "
+                      f"[{nees['effective_bound_low']:.3g}, {nees['effective_bound_high']:.3g}]",
+                      None if ok else "ensemble NEES outside its 95 % interval"))
+    return cases
+
+
+def junit_xml(e: Ensemble) -> bytes:
+    name = f"hil.montecarlo.{e.profile or 'run'}"
+    cases = junit_cases(e)
+    failures = sum(1 for _, f in cases if f)
+    suite = ET.Element("testsuite", name=name, tests=str(len(cases)), failures=str(failures), errors="0",
+                       time=f"{sum(r['wall_s'] for r in e.runs):.3f}")
+    props = ET.SubElement(suite, "properties")
+    for key in ("fsw", "link"):
+        ET.SubElement(props, "property", name=key, value=str(getattr(e, key)))
+    ET.SubElement(props, "property", name="seeds", value=" ".join(map(str, e.seeds)))
+    for case_name, failure in cases:
+        case = ET.SubElement(suite, "testcase", classname=name, name=case_name, time="0")
+        if failure:
+            ET.SubElement(case, "failure", message=failure).text = failure
+    root = ET.Element("testsuites", tests=str(len(cases)), failures=str(failures))
+    root.append(suite)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return f'<img src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
+
+
+def fig_nees_runs(e: Ensemble) -> str:
+    nees = e.consistency["nees"]
+    fig, ax = plt.subplots(figsize=(10, 3))
+    ax.plot(e.seeds[:len(nees["run_means"])], nees["run_means"], "o", label="run time-average")
+    ax.axhline(nees["mean"], color="C0", lw=1, label=f"ensemble mean {nees['mean']:.3g}")
+    ax.axhspan(nees["effective_bound_low"], nees["effective_bound_high"], color="g", alpha=0.2,
+               label="ensemble 95 % interval (effective samples)")
+    ax.axhline(6, color="k", lw=0.8)
+    ax.set(xlabel="seed", ylabel="mean NEES (6 dof)", title="NEES per run and for the ensemble")
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def fig_spread(e: Ensemble) -> str:
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.5))
+    for ax, key, unit in ((axs[0], "bias_deg_h", "deg/h"), (axs[1], "attitude_arcsec", "arcsec")):
+        sp = e.final_error_spread.get(key, {})
+        if not sp.get("runs"):
+            continue
+        err, sigma = np.array(sp["errors"]), np.array(sp["filter_sigma_rms"])
+        for i in range(3):
+            ax.plot(np.full(len(err), i) + np.linspace(-0.15, 0.15, len(err)), err[:, i], "o", ms=4)
+            ax.hlines([-sigma[i], sigma[i]], i - 0.3, i + 0.3, colors="k", lw=1)
+            ax.hlines([-3 * sigma[i], 3 * sigma[i]], i - 0.3, i + 0.3, colors="r", lw=1, linestyles="--")
+        ax.set_xticks([0, 1, 2], ["x", "y", "z"])
+        ax.set(ylabel=f"final error [{unit}]", title=f"{key}: runs vs filter 1 / 3 sigma")
+    return _png(fig)
+
+
+def render_html(e: Ensemble, outcomes: list[RunOutcome], out: Path) -> str:
+    verdict = "PASS" if e.passed else ("BROKEN" if e.exit_code == 3 else "FAIL")
+    crit = [(c["name"], f"{c['passed_runs']}/{c['runs']}", c["value_mean"], c["value_min"], c["value_max"])
+            for c in e.criteria]
+    runs = "".join(f"<tr><td>{r['seed']}</td><td>{r['exit_code']}</td><td>{escape(_fmt(r['broken_reason']))}</td>"
+                   f"<td>{escape(', '.join(r['failed_criteria']))}</td>"
+                   f"<td><a href=\"{escape(Path(r['out_dir']).name)}/report.html\">report</a></td></tr>" for r in e.runs)
+    parts = [f"<h1>Monte Carlo {escape(e.profile)}: {verdict}</h1>",
+             f"<p>FSW {escape(e.fsw)}, link {escape(e.link)}, {len(e.seeds)} seeds {e.seeds[0]}..{e.seeds[-1]}.</p>",
+             "<h2>Criteria pass rates</h2><table><tr><th>criterion</th><th>passed</th><th>mean</th><th>min</th>"
+             "<th>max</th></tr>" + _rows(crit) + "</table>",
+             "<h2>Runs</h2><table><tr><th>seed</th><th>exit</th><th>broken</th><th>failed criteria</th><th></th></tr>"
+             + runs + "</table>"]
+    if e.consistency.get("nees", {}).get("samples"):
+        for name, block in e.consistency.items():
+            rows = [(k, v) for k, v in block.items() if k != "run_means"]
+            parts.append(f"<h2>{escape(name)}</h2><table>" + _rows(rows) + "</table>")
+        parts += [fig_nees_runs(e), "<h2>Final error spread vs filter sigma</h2>", fig_spread(e)]
+        for key, sp in e.final_error_spread.items():
+            parts.append(f"<h3>{escape(key)}</h3><table>" + _rows([(k, v) for k, v in sp.items() if k != "errors"])
+                         + "</table>")
+    return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>Monte Carlo {escape(e.profile)}</title>"
+            f"<style>{CSS}</style></head><body>" + "".join(parts) + "</body></html>")
+
+
+def write_ensemble(e: Ensemble, outcomes: list[RunOutcome], out: Path) -> dict[str, Path]:
+    out = Path(out)
+    paths = {"ensemble": out / "ensemble.json", "junit": out / "junit.xml", "report": out / "ensemble.html"}
+    paths["ensemble"].write_text(e.to_json())
+    paths["junit"].write_bytes(junit_xml(e))
+    paths["report"].write_text(render_html(e, outcomes, out))
+    return paths

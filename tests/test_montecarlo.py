@@ -1,0 +1,152 @@
+"""Dispersions per seed, the new truths, ensemble aggregation on synthetic runs, and `hil montecarlo`
+end to end (3 seeds of a short profile; the 20-seed acceptance ensemble is not run here)."""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from devices.gyro_model import misaligned_axes
+from harness.cli import main
+from harness.dispersions import disperse, relative_misalignment_arcsec
+from harness.ensemble import RunOutcome, aggregate
+from harness.profile import parse_profile
+from harness.attitude_series import load_attitude_series
+from harness.report import ATTITUDE_SERIES, save_series
+from harness.run_data import load_run
+from harness.scenario import Scenario
+from harness.scoring import score
+from synthetic_attitude import ARCSEC, AttitudeRun, record_attitude
+
+BASE = '[run]\nname = "mc"\nduration_s = 3.0\n[gyros]\nbrw_deg_h_rt_h = 0.0\n'
+DISPERSED = BASE + "[dispersions]\ngyro_bias_deg_h = 0.1\ntracker_misalignment_arcsec = 20.0\n"
+
+
+def test_draws_are_deterministic_per_seed_and_have_the_stated_sigma():
+    p = parse_profile(DISPERSED)
+    a, b = disperse(p, 7), disperse(p, 7)
+    assert a[0] == b[0] and a[1] == b[1]
+    assert disperse(p, 8)[1]["gyro_bias_deg_h"] != a[1]["gyro_bias_deg_h"]
+    draws = np.array([disperse(p, s)[1]["gyro_bias_deg_h"] for s in range(1500)])
+    assert draws.std() == pytest.approx(0.1, rel=0.05) and abs(draws.mean()) < 0.01
+    assert np.allclose(np.array(a[0].gyros.bias_deg_h) - p.gyros.bias_deg_h, a[1]["gyro_bias_deg_h"])
+    assert a[1]["gyro_scale_factor_ppm"] == [0.0] * 4          # no dispersion stated: none drawn
+    assert disperse(parse_profile(BASE), 7) == (parse_profile(BASE), {})
+
+
+def test_scenario_uses_the_seeds_devices():
+    p = parse_profile(DISPERSED)
+    sc = Scenario(p, seed=4)
+    truth = next(iter(sc.major_frames(1))).truth
+    assert np.allclose(truth.gyro_bias_deg_h, sc.profile.gyros.bias_deg_h, atol=1e-9)
+    assert not np.allclose(truth.gyro_bias_deg_h, p.gyros.bias_deg_h, atol=1e-3)
+
+
+def test_body_bias_truth_uses_true_axes_and_working_gyros():
+    """b = A_true c + p n (n: parity vector, A_true^T n = 0): the 4-gyro body bias is c whatever p;
+    once gyro A dies the 3-gyro solution shows c + p A3^-1 n3."""
+    mis = ((480, -272), (438, 308), (839, 266), (839, -302))
+    axes = misaligned_axes(mis)
+    c, p_amp = np.array([0.2, -0.1, 0.05]), 0.3
+    n = np.linalg.svd(axes.T)[2][-1]
+    b = axes @ c + p_amp * n
+    text = BASE + f"bias_deg_h = {[float(x) for x in b]}\n[[gyros.failures]]\ngyro = 'A'\nat_s = 1.5\nmode = 'dead'\n"
+    frames = list(Scenario(parse_profile(text)).major_frames(3))
+    assert np.allclose(frames[0].truth.bias_body_deg_h, c, atol=1e-9)
+    expected = c + p_amp * np.linalg.solve(axes[1:], n[1:])
+    assert np.allclose(frames[2].truth.bias_body_deg_h, expected, atol=1e-9)
+    nominal = np.linalg.lstsq(misaligned_axes(np.zeros((4, 2))), b, rcond=None)[0]
+    assert np.abs(nominal - c).max() > 1e-4         # nominal axes would be the wrong truth
+
+
+def test_relative_misalignment_closed_forms():
+    assert np.allclose(relative_misalignment_arcsec((0, 0, 0), (1333.4, -640.9, -428.3)),
+                       (1333.4, -640.9, -428.3), atol=1e-9)
+    # AST1 10" about body x, AST2 nominal: AST2 (boresight body +x, axes rotated 90 deg about y)
+    # sees -10" about its own z
+    assert np.allclose(relative_misalignment_arcsec((10, 0, 0), (0, 0, 0)), (0, 0, -10), atol=1e-3)
+
+
+def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> list[RunOutcome]:
+    out = []
+    crit = parse_profile(BASE + '[[criteria]]\nmetric = "attitude_error_max_arcsec"\nmax = 15.0\n').criteria
+    for seed in range(n_runs):
+        rng = np.random.default_rng(100 + seed)
+        run = AttitudeRun(seconds=seconds, att_error=rng.standard_normal((seconds, 3)) * 5 * ARCSEC * scale,
+                          bias_error=rng.standard_normal((seconds, 3)) * 0.01 * scale,
+                          chi2=scale ** 2 * rng.chisquare(3, seconds))
+        d = tmp_path / f"s{scale}_{seed}"
+        d.mkdir()
+        record_attitude(d / "run.mcap", run)
+        data = load_run(d / "run.mcap")
+        summary = score(data, crit)
+        save_series(load_attitude_series(data), d / ATTITUDE_SERIES)   # what write_reports saves
+        out.append(RunOutcome(seed, 0 if summary.passed else 1, str(d), 1.0, summary.to_dict()))
+    return out
+
+
+def test_ensemble_nees_inside_for_consistent_runs_and_outside_for_overconfident(tmp_path):
+    good = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 1.0))
+    nees = good.consistency["nees"]
+    assert nees["samples"] == 3 * 400 and nees["mean_in_effective_bounds"] == 1 and nees["mean_in_bounds"] == 1
+    assert nees["per_second_fraction_in_bounds"] > 0.9
+    assert good.consistency["nis"]["mean_in_bounds"] == 1
+    bad = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 2.0))
+    assert bad.consistency["nees"]["mean"] == pytest.approx(24.0, rel=0.1)
+    assert bad.consistency["nees"]["mean_in_effective_bounds"] == 0
+    assert bad.consistency["nees"]["per_second_fraction_in_bounds"] < 0.2
+    assert bad.criteria[0]["passed_runs"] < 3 and bad.exit_code == 1
+
+
+def test_final_error_spread_against_sigma(tmp_path):
+    e = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 1.0, n_runs=8, seconds=20))
+    sp = e.final_error_spread["bias_deg_h"]
+    assert sp["runs"] == 8 and sp["filter_sigma_rms"] == pytest.approx([0.01] * 3, rel=1e-5)
+    errors = np.array(sp["errors"])
+    assert sp["rms_over_sigma"] == pytest.approx(np.sqrt(np.mean(errors ** 2, axis=0)) / 0.01, rel=1e-5)
+    assert sp["ratio_bound_low"] < 1.0 < sp["ratio_bound_high"]
+
+
+SHORT = """[run]
+name = "mc-short"
+duration_s = 5.0
+[dispersions]
+gyro_bias_deg_h = 0.05
+[[criteria]]
+name = "no valid IMU sample rejected"
+metric = "rejected_samples"
+max = 0
+"""
+
+
+def test_hil_montecarlo_three_seeds_end_to_end(tmp_path, capsys):
+    profile = tmp_path / "short.toml"
+    profile.write_text(SHORT)
+    out = tmp_path / "mc"
+    code = main(["montecarlo", str(profile), "--fsw", "build49", "--seeds", "3", "--first-seed", "5",
+                 "--jobs", "2", "--out", str(out), "--no-progress"])
+    ensemble = json.loads((out / "ensemble.json").read_text())
+    assert [r["seed"] for r in ensemble["runs"]] == [5, 6, 7]
+    assert all((out / f"seed_{s}" / "summary.json").exists() for s in (5, 6, 7))
+    seeds = {json.loads((out / f"seed_{s}" / "summary.json").read_text())["seed"] for s in (5, 6, 7)}
+    assert seeds == {5, 6, 7}
+    assert ensemble["criteria"][0]["runs"] == 3
+    assert code == ensemble["exit_code"] and code in (0, 1)
+    suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
+    assert any("pass rate" in case.get("name") for case in suite.iter("testcase"))
+    assert "Monte Carlo mc-short" in (out / "ensemble.html").read_text()
+
+
+def test_hil_montecarlo_broken_run_exits_3_and_bad_args_2(tmp_path):
+    profile = tmp_path / "short.toml"
+    profile.write_text(SHORT)
+    out = tmp_path / "mc"
+    assert main(["montecarlo", str(profile), "--fsw-cmd", "false", "--seeds", "1", "--out", str(out),
+                 "--no-progress"]) == 3
+    assert json.loads((out / "ensemble.json").read_text())["runs"][0]["broken"] is True
+    assert main(["montecarlo", str(profile), "--fsw", "build99", "--seeds", "2"]) == 2
+    with pytest.raises(SystemExit) as err:
+        main(["montecarlo", str(profile), "--seeds", "0"])
+    assert err.value.code == 2

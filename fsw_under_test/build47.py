@@ -6,6 +6,9 @@
 - No retention of the last good angles: a rate needs this sample and the previous one accepted.
 - Rate = dTheta / 0.01 s, whatever the IMU clock says: a skipped message doubles the rate.
 - Build 4.7 had a stale count but no skip detection: skipped is always 0, n_skipped never set.
+- 1 Hz attitude task (fsw_under_test.attitude_task): every pull's message at the pull's MET, stale
+  ones included, with the dt check's rejections; the Build47Estimator (process noise x 10,
+  tracker rates over rejected samples for propagation and update, no tracker-only mode).
 """
 from __future__ import annotations
 
@@ -14,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from icd.messages import (SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_REJECTED, SAMPLE_STALE,
-                          SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull)
+                          SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull, TrackerMessage)
+from fsw_under_test.attitude_task import AttitudeTask
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, body_rates
 from fsw_under_test.runtime import STATUS_IMU_OK, FlightSoftware, SecondReport, fsw_params, main
 
@@ -37,8 +41,9 @@ class Row47:
 class Build47(FlightSoftware):
     name = "build4.7"
 
-    def __init__(self, dt_tolerance_s: float = DT_TOLERANCE_S) -> None:
+    def __init__(self, dt_tolerance_s: float = DT_TOLERANCE_S, attitude: AttitudeTask | None = None) -> None:
         self.tolerance = dt_tolerance_s
+        self.attitude = attitude or AttitudeTask.build47({})
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.rejected = 0
@@ -48,7 +53,12 @@ class Build47(FlightSoftware):
     def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
         obs = self.unwrapper.observe(pull, imu)
         self.counter.observe(obs)
-        self.rows.append(self.process(obs))
+        row = self.process(obs)
+        self.rows.append(row)
+        self.attitude.add_sample(obs, obs.met, rejected=not row.accepted)
+
+    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
+        self.attitude.on_tracker(tracker, msg)
 
     def process(self, obs: PullObservation) -> Row47:
         stale = not obs.is_new
@@ -72,7 +82,7 @@ class Build47(FlightSoftware):
         self.rows = []
         return SecondReport(samples=samples, messages=self.counter.end_second(second),
                             status=STATUS_IMU_OK if any_rate else 0, stale=self.unwrapper.stale,
-                            skipped=0, rejected=self.rejected)
+                            skipped=0, rejected=self.rejected, extra=self.attitude.end_of_second(second))
 
     @staticmethod
     def _sample(row: Row47) -> FswSample:
@@ -86,7 +96,8 @@ class Build47(FlightSoftware):
 
 
 def from_params(params: dict) -> Build47:
-    return Build47(dt_tolerance_s=float(params.get("dt_tolerance_s", DT_TOLERANCE_S)))
+    return Build47(dt_tolerance_s=float(params.get("dt_tolerance_s", DT_TOLERANCE_S)),
+                   attitude=AttitudeTask.build47(params))
 
 
 if __name__ == "__main__":

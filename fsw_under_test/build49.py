@@ -11,6 +11,9 @@ cross the pulls; the drift period t_CD is trended between burst starts, and betw
 offset is interpolated linearly (Eq. 1, sign corrected), stepping message to message with the IMU
 counts; the nominal latency is subtracted to get the sampling instant. Until t_CD is known the
 message is tagged at mid-window.
+
+1 Hz attitude task (fsw_under_test.attitude_task): each new message at its 1 Hz corrected tag,
+the Build 4.9 AttitudeEstimator; FswAttitude + FswAttitudeCov published after FswSecond.
 """
 from __future__ import annotations
 
@@ -20,7 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from icd.messages import (IMU_NOMINAL_LATENCY_S, SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED,
-                          SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull)
+                          SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull, TrackerMessage)
+from fsw_under_test.attitude_task import AttitudeTask
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, body_rates
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
@@ -104,8 +108,9 @@ class Build49(FlightSoftware):
     name = "build4.9"
 
     def __init__(self, min_clean_run_s: int = MIN_CLEAN_RUN_S,
-                 latency_s: float = IMU_NOMINAL_LATENCY_S) -> None:
+                 latency_s: float = IMU_NOMINAL_LATENCY_S, attitude: AttitudeTask | None = None) -> None:
         self.latency = latency_s
+        self.attitude = attitude or AttitudeTask.build49({})
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.model = DriftModel(min_clean_run=min_clean_run_s)
@@ -121,6 +126,9 @@ class Build49(FlightSoftware):
         self.previous.append(self._last_new if obs.is_new else None)
         if obs.is_new:
             self._last_new = obs
+
+    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
+        self.attitude.on_tracker(tracker, msg)
 
     def rates(self) -> tuple[np.ndarray, np.ndarray]:
         """50 Hz path over this second's pulls: body rates (n, 3) and IMU-clock dt (n,), NaN where
@@ -143,12 +151,15 @@ class Build49(FlightSoftware):
             self.model.end_second(second, messages, self.observations[-1].imu_time)
         rates, dts = self.rates()
         samples = [self._sample(obs, rate, dt) for obs, rate, dt in zip(self.observations, rates, dts)]
+        for obs, sample in zip(self.observations, samples):
+            if obs.is_new:
+                self.attitude.add_sample(obs, sample.time_tag)
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if self.model.known else 0) | (STATUS_ALIGNED if aligned else 0)
         self.observations, self.previous = [], []
         return SecondReport(samples=samples, messages=messages, status=status, stale=self.unwrapper.stale,
                             skipped=self.unwrapper.skipped, rejected=0, drift_ppm=self.model.drift_ppm,
-                            drift_period=self.model.drift_period)
+                            drift_period=self.model.drift_period, extra=self.attitude.end_of_second(second))
 
     def sampling_tag(self, obs: PullObservation) -> float:
         """MET of the sampling instant of the message this pull read."""
@@ -169,7 +180,8 @@ class Build49(FlightSoftware):
 
 def from_params(params: dict) -> Build49:
     return Build49(min_clean_run_s=int(params.get("min_clean_run_s", MIN_CLEAN_RUN_S)),
-                   latency_s=float(params.get("imu_latency_s", IMU_NOMINAL_LATENCY_S)))
+                   latency_s=float(params.get("imu_latency_s", IMU_NOMINAL_LATENCY_S)),
+                   attitude=AttitudeTask.build49(params))
 
 
 if __name__ == "__main__":

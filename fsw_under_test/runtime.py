@@ -1,7 +1,8 @@
 """The FSW process runtime: the link protocol around a FlightSoftware (docs/ARCHITECTURE.md).
 
 Hello + Ack(READY), then per major frame: pulls and tracker messages in, Sync(n) out as the
-second's FswSamples, FswSecond(n) and Ack(n); Stop(n) -> Ack(n), exit 0. The runtime also does
+second's FswSamples, FswSecond(n), the build's extra messages (the 1 Hz attitude task's
+FswAttitude and FswAttitudeCov) and Ack(n); Stop(n) -> Ack(n), exit 0. The runtime also does
 the link bookkeeping every build shares: duplicates dropped, sequence gaps and failed checks
 counted. A link silent for SILENCE_LIMIT_S ends the process with a non-zero status.
 """
@@ -39,6 +40,7 @@ class SecondReport:
     rejected: int
     drift_ppm: float = math.nan
     drift_period: float = math.nan
+    extra: list[Message] = field(default_factory=list)   # sent after FswSecond, before Ack
 
 
 class FlightSoftware(ABC):
@@ -138,6 +140,8 @@ class Runtime:
             stale=report.stale, skipped=report.skipped, rejected=report.rejected,
             frames_corrupted=self.endpoint.corrupted + self.book.embedded_corrupt,
             frames_lost=self.book.lost, drift_ppm=report.drift_ppm, drift_period=report.drift_period))
+        for msg in report.extra:
+            self.endpoint.send(msg)
         self.endpoint.send(Ack(second))
 
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from icd.framing import Frame, make_framing
-from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, FswSecond, Hello, ImuMessage,
+from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond,
+                          Hello, ImuMessage,
                           ImuPull, Stop, Sync, TrackerMessage)
 from icd.transport import Endpoint, SerialTransport, open_pty_pair
 
@@ -75,7 +76,8 @@ def sync(harness: Endpoint, second: int) -> tuple[list[FswSample], FswSecond]:
     got = recv_until(harness, lambda g: bool(g) and g[-1] == Ack(second))
     samples = [m for m in got if isinstance(m, FswSample)]
     seconds = [m for m in got if isinstance(m, FswSecond)]
-    assert len(seconds) == 1 and seconds[0].second == second and got[-2] is seconds[0]
+    assert len(seconds) == 1 and seconds[0].second == second and got[-4] is seconds[0]
+    assert [type(m) for m in got[-3:-1]] == [FswAttitude, FswAttitudeCov]   # the 1 Hz attitude task's
     return samples, seconds[0]
 
 

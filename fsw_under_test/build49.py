@@ -22,10 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from icd.messages import (IMU_NOMINAL_LATENCY_S, SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED,
-                          SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull, TrackerMessage)
+from icd.messages import IMU_NOMINAL_LATENCY_S, ImuMessage, ImuPull, TrackerMessage
 from fsw_under_test.attitude_task import AttitudeTask
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, body_rates
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, SecondPulls, count_based_sample
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
 
@@ -114,49 +113,31 @@ class Build49(FlightSoftware):
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.model = DriftModel(min_clean_run=min_clean_run_s)
-        self.observations: list[PullObservation] = []
-        self.previous: list[PullObservation | None] = []   # last new message before each new one
-        self._last_new: PullObservation | None = None
+        self.pulls = SecondPulls()
         self._first_tag: dict[float, float] = {}     # IMU time -> mid-window tag when first read
 
     def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
         obs = self.unwrapper.observe(pull, imu)
         self.counter.observe(obs)
-        self.observations.append(obs)
-        self.previous.append(self._last_new if obs.is_new else None)
-        if obs.is_new:
-            self._last_new = obs
+        self.pulls.add(obs)
 
     def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
         self.attitude.on_tracker(tracker, msg)
-
-    def rates(self) -> tuple[np.ndarray, np.ndarray]:
-        """50 Hz path over this second's pulls: body rates (n, 3) and IMU-clock dt (n,), NaN where
-        the pull is stale or has no earlier message. No gaps: a skip's dTheta spans its dt."""
-        n = len(self.observations)
-        rates, dts = np.full((n, 3), np.nan), np.full(n, np.nan)
-        rows = [i for i, prev in enumerate(self.previous) if prev is not None]
-        if rows:
-            now = [self.observations[i] for i in rows]
-            before = [self.previous[i] for i in rows]
-            dts[rows] = [a.imu_time - b.imu_time for a, b in zip(now, before)]
-            rates[rows] = body_rates(np.array([a.gyro_angle - b.gyro_angle for a, b in zip(now, before)]),
-                                     dts[rows], np.array([a.gyro_valid & b.gyro_valid for a, b in zip(now, before)]))
-        return rates, dts
 
     def end_of_second(self, second: int) -> SecondReport:
         messages = self.counter.end_second(second)
         aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
         if self.counter.exact:      # a count guessed across a lost pull must not start a burst
-            self.model.end_second(second, messages, self.observations[-1].imu_time)
-        rates, dts = self.rates()
-        samples = [self._sample(obs, rate, dt) for obs, rate, dt in zip(self.observations, rates, dts)]
-        for obs, sample in zip(self.observations, samples):
+            self.model.end_second(second, messages, self.pulls.observations[-1].imu_time)
+        rates, dts = self.pulls.rates()
+        samples = [count_based_sample(obs, rate, dt, self.sampling_tag(obs))
+                   for obs, rate, dt in zip(self.pulls.observations, rates, dts)]
+        for obs, sample in zip(self.pulls.observations, samples):
             if obs.is_new:
                 self.attitude.add_sample(obs, sample.time_tag)
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if self.model.known else 0) | (STATUS_ALIGNED if aligned else 0)
-        self.observations, self.previous = [], []
+        self.pulls.clear()
         return SecondReport(samples=samples, messages=messages, status=status, stale=self.unwrapper.stale,
                             skipped=self.unwrapper.skipped, rejected=0, drift_ppm=self.model.drift_ppm,
                             drift_period=self.model.drift_period, extra=self.attitude.end_of_second(second))
@@ -168,14 +149,6 @@ class Build49(FlightSoftware):
         if obs.is_new or obs.imu_time not in self._first_tag:
             self._first_tag = {obs.imu_time: obs.met - MESSAGE_PERIOD_S / 2 - self.latency}
         return self._first_tag[obs.imu_time]
-
-    def _sample(self, obs: PullObservation, rate: np.ndarray, dt: float) -> FswSample:
-        valid = not np.isnan(rate[0])
-        flags = (SAMPLE_NEW if obs.is_new else SAMPLE_STALE) | SAMPLE_TAG_VALID
-        flags |= (SAMPLE_SKIPPED if obs.n_skipped else 0) | (SAMPLE_RATE_VALID if valid else 0)
-        return FswSample(pull_seq=obs.pull_seq, flags=flags, n_skipped=min(obs.n_skipped, 255),
-                         time_tag=self.sampling_tag(obs), dt=float(dt) if valid else math.nan,
-                         rate=tuple(float(x) for x in rate))
 
 
 def from_params(params: dict) -> Build49:

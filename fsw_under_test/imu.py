@@ -6,14 +6,16 @@ the MET elapsed since the last pull for the tag, the last increment rate for the
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from icd.geometry import rates_from_gyros
 from icd.messages import (ACCEL_LSB_M_S, ACCEL_VALID_BITS, COUNTER_MODULUS, GYRO_LSB_RAD,
-                          GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, TIME_TAG_MODULUS,
-                          ImuMessage, ImuPull)
+                          GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, SAMPLE_NEW,
+                          SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID,
+                          TIME_TAG_MODULUS, FswSample, ImuMessage, ImuPull)
 
 MINOR_FRAME_S = 0.01              # one pull per minor frame
 END_OF_SECOND_MARGIN_S = 0.005    # the second's last pull is at MET n + 1.00 (+ jitter)
@@ -152,3 +154,46 @@ def body_rates(d_angle: np.ndarray, dt: np.ndarray, valid: np.ndarray) -> np.nda
         if mask.sum() >= 3:
             rates[rows] = rates_from_gyros(gyro_rates[rows], mask)
     return rates
+
+
+class SecondPulls:
+    """One second's pull observations, each new message paired with the new one before it:
+    the count-based 50 Hz path (Build 4.9 and ours). No gaps: a skip's dTheta spans its dt."""
+
+    def __init__(self) -> None:
+        self.observations: list[PullObservation] = []
+        self.previous: list[PullObservation | None] = []   # last new message before each new one
+        self._last_new: PullObservation | None = None
+
+    def add(self, obs: PullObservation) -> None:
+        self.observations.append(obs)
+        self.previous.append(self._last_new if obs.is_new else None)
+        if obs.is_new:
+            self._last_new = obs
+
+    def clear(self) -> None:
+        """Start the next second (the last new message is kept: it pairs with the next one)."""
+        self.observations, self.previous = [], []
+
+    def rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body rates (n, 3) and IMU-clock dt (n,) of the pulls; NaN where stale or first."""
+        n = len(self.observations)
+        rates, dts = np.full((n, 3), np.nan), np.full(n, np.nan)
+        rows = [i for i, prev in enumerate(self.previous) if prev is not None]
+        if rows:
+            now = [self.observations[i] for i in rows]
+            before = [self.previous[i] for i in rows]
+            dts[rows] = [a.imu_time - b.imu_time for a, b in zip(now, before)]
+            d_angle = np.array([a.gyro_angle - b.gyro_angle for a, b in zip(now, before)])
+            valid = np.array([a.gyro_valid & b.gyro_valid for a, b in zip(now, before)])
+            rates[rows] = body_rates(d_angle, dts[rows], valid)
+        return rates, dts
+
+
+def count_based_sample(obs: PullObservation, rate: np.ndarray, dt: float, tag: float) -> FswSample:
+    """FSW_SAMPLE of the 50 Hz path: stale pulls carry no rate and are never rejected."""
+    valid = not np.isnan(rate[0])
+    flags = (SAMPLE_NEW if obs.is_new else SAMPLE_STALE) | SAMPLE_TAG_VALID
+    flags |= (SAMPLE_SKIPPED if obs.n_skipped else 0) | (SAMPLE_RATE_VALID if valid else 0)
+    return FswSample(pull_seq=obs.pull_seq, flags=flags, n_skipped=min(obs.n_skipped, 255),
+                     time_tag=tag, dt=float(dt) if valid else math.nan, rate=tuple(float(x) for x in rate))

@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from icd.messages import TRACKER_COV_LSB_RAD2
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
@@ -93,7 +95,7 @@ class TrackerSection(_Section):
     noise_about_arcsec: float = Field(default=41.0, ge=0)   # 1-sigma about the boresight
     latency_s: float = Field(default=0.1, ge=0, lt=0.5)
     misalignment_arcsec: Vec3 = (0.0, 0.0, 0.0)            # true - nominal, in tracker axes
-    cov_lsb_rad2: Vec3 = (1.0e-9, 1.0e-9, 1.0e-9)          # covariance quantisation step per term
+    cov_lsb_rad2: Vec3 = TRACKER_COV_LSB_RAD2               # covariance quantisation step per term (ICD)
     cov_bias_rad2: Vec3 = (0.0, 0.0, 0.0)                  # offset subtracted before quantising
     reported_sigma_scale: float = Field(default=1.0, gt=0)  # tracker's own sigma vs. its true noise
     reported_sigma_spread: float = Field(default=0.0, ge=0)  # relative 1-sigma of that estimate

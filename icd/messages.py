@@ -30,6 +30,7 @@ ACCEL_LSB_M_S = 1.0e-5              # 10 um/s per count: wraps every 0.655 m/s
 QUATERNION_LSB = 1.0 / (1 << 30)    # tracker quaternion components, signed 32-bit
 IMU_NOMINAL_LATENCY_S = 0.0005      # sample -> put, nominal (the put jitter adds to it)
 TRACKER_NOMINAL_LATENCY_S = 0.1     # measurement epoch -> time tag
+TRACKER_COV_LSB_RAD2 = (1e-12, 1e-12, 1e-11)  # nominal covariance coding x, y (cross-boresight), z
 READY_SECOND = 0xFFFF_FFFF          # ACK.second value that announces a started FSW
 
 # IMU status bits

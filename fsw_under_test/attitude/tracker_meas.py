@@ -15,7 +15,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from icd.geometry import TRACKER_ALIGNMENTS
-from icd.messages import QUATERNION_LSB, TRACKER_NOMINAL_LATENCY_S, TRACKER_VALID, TrackerMessage
+from icd.messages import (QUATERNION_LSB, TRACKER_COV_LSB_RAD2, TRACKER_NOMINAL_LATENCY_S, TRACKER_VALID,
+                          TrackerMessage)
 
 ARCSEC = np.pi / 648_000.0
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -23,7 +24,7 @@ QUATERNION_NORM_TOLERANCE = 1e-3
 
 @dataclass(frozen=True)
 class TrackerParams:
-    cov_scale: tuple[float, float, float] = (1e-9, 1e-9, 1e-9)   # rad^2 per count, per term
+    cov_scale: tuple[float, float, float] = TRACKER_COV_LSB_RAD2  # rad^2 per count, per term (ICD nominal)
     cov_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)       # rad^2 added, per term
     latency_s: float = TRACKER_NOMINAL_LATENCY_S
     alignment_arcsec: dict[str, tuple[float, float, float]] = field(default_factory=dict)

@@ -54,14 +54,18 @@ def test_ast2_relative_misalignment_is_recovered_by_q_err_in_body_axes():
 
 
 def test_covariance_coding_reads_zero_for_the_cross_boresight_terms():
-    b = tracker("ast1").until(START + 10)
+    b = tracker("ast1", cov_lsb_rad2=(1e-9, 1e-9, 1e-9)).until(START + 10)
     about = round((41.0 * ARCSEC) ** 2 / 1e-9)            # 39.5 -> 40 counts
     assert np.all(b.cov[:, :2] == 0) and np.all(b.cov[:, 2] == about) and about == 40
+    # the ICD's nominal coding reads every term (4.5" -> 476 counts, 41" -> 3951 counts)
+    nominal = tracker("ast1").until(START + 10)
+    assert np.all(nominal.cov[:, :2] == 476) and np.all(nominal.cov[:, 2] == 3951)
     # a per-term step and a bias make the small terms readable (the Build 4.9 flight parameters)
     lsb, bias = (1e-11, 1e-11, 1e-9), (1e-10, 1e-10, 0.0)
     b = tracker("ast1", cov_lsb_rad2=lsb, cov_bias_rad2=bias).until(START + 10)
     assert np.all(b.cov[:, 0] == round(((4.5 * ARCSEC) ** 2 - 1e-10) / 1e-11))
-    spread = tracker("ast1", reported_sigma_scale=2.0, reported_sigma_spread=0.1).until(START + 500)
+    spread = tracker("ast1", cov_lsb_rad2=(1e-9, 1e-9, 1e-9), reported_sigma_scale=2.0,
+                     reported_sigma_spread=0.1).until(START + 500)
     assert abs(np.mean(spread.cov[:, 2]) - (2 * 41 * ARCSEC) ** 2 * (1 + 0.01) / 1e-9) < 3
 
 

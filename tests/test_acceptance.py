@@ -19,17 +19,18 @@ def hil(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300)
 
 
-def run_burst(fsw: str, link: str, out: Path) -> tuple[subprocess.CompletedProcess, dict]:
+def run_burst(fsw: str, link: str, out: Path, *duration: str) -> tuple[subprocess.CompletedProcess, dict]:
     if link == "can" and not netns.unshare_available():
         pytest.skip("no private network namespace here for udp_multicast")
-    done = hil("run", str(BURST), "--fsw", fsw, "--link", link, "--out", str(out), cwd=ROOT)
+    done = hil("run", str(BURST), "--fsw", fsw, "--link", link, "--out", str(out), *duration, cwd=ROOT)
     return done, json.loads((out / "summary.json").read_text())
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["serial", "can"])
 def test_build47_fails_the_burst_profile_with_the_failures_named(link, tmp_path):
-    done, summary = run_burst("build47", link, tmp_path)
+    # 700 s keep one scored burst (warm-up 450 s); the whole profile is `make bench`'s to time
+    done, summary = run_burst("build47", link, tmp_path, "--duration", "700")
     assert done.returncode == 1, done.stdout + done.stderr
     failed = [c["name"] for c in summary["criteria"] if not c["passed"]]
     # the paper's defects, each caught: MET tags, spikes at skips, two rejections per stale, no skip detection

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import base64
 import io
-import xml.etree.ElementTree as ET
 from html import escape
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from harness.ensemble import Ensemble, RunOutcome  # noqa: E402
+from harness.report import junit_document  # noqa: E402
 from harness.report_html import CSS, _fmt, _rows  # noqa: E402
 
 DPI = 80
@@ -40,22 +40,9 @@ def junit_cases(e: Ensemble) -> list[tuple[str, str | None]]:
 
 
 def junit_xml(e: Ensemble) -> bytes:
-    name = f"hil.montecarlo.{e.profile or 'run'}"
-    cases = junit_cases(e)
-    failures = sum(1 for _, f in cases if f)
-    suite = ET.Element("testsuite", name=name, tests=str(len(cases)), failures=str(failures), errors="0",
-                       time=f"{sum(r['wall_s'] for r in e.runs):.3f}")
-    props = ET.SubElement(suite, "properties")
-    for key in ("fsw", "link"):
-        ET.SubElement(props, "property", name=key, value=str(getattr(e, key)))
-    ET.SubElement(props, "property", name="seeds", value=" ".join(map(str, e.seeds)))
-    for case_name, failure in cases:
-        case = ET.SubElement(suite, "testcase", classname=name, name=case_name, time="0")
-        if failure:
-            ET.SubElement(case, "failure", message=failure).text = failure
-    root = ET.Element("testsuites", tests=str(len(cases)), failures=str(failures))
-    root.append(suite)
-    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    properties = {"fsw": e.fsw, "link": e.link, "seeds": " ".join(map(str, e.seeds))}
+    return junit_document(f"hil.montecarlo.{e.profile or 'run'}", junit_cases(e), properties,
+                          sum(r["wall_s"] for r in e.runs))
 
 
 def _png(fig) -> str:

@@ -36,12 +36,19 @@ def junit_xml(summary: Summary) -> bytes:
              for c in summary.criteria]
     if summary.broken:
         cases.append(("run completed", f"broken: {summary.broken}"))
+    properties = {key: getattr(summary, key) for key in ("fsw", "link", "clock", "seed", "sim_seconds")}
+    return junit_document(suite_name, cases, properties, summary.wall_seconds or 0.0)
+
+
+def junit_document(suite_name: str, cases: list[tuple[str, str | None]], properties: dict,
+                   time_s: float) -> bytes:
+    """A JUnit XML document of one suite: (name, failure message or None) per test case."""
     failures = sum(1 for _, failure in cases if failure)
     suite = ET.Element("testsuite", name=suite_name, tests=str(len(cases)), failures=str(failures),
-                       errors="0", time=f"{summary.wall_seconds or 0.0:.3f}")
+                       errors="0", time=f"{time_s:.3f}")
     props = ET.SubElement(suite, "properties")
-    for key in ("fsw", "link", "clock", "seed", "sim_seconds"):
-        ET.SubElement(props, "property", name=key, value=str(getattr(summary, key)))
+    for key, value in properties.items():
+        ET.SubElement(props, "property", name=key, value=str(value))
     for name, failure in cases:
         case = ET.SubElement(suite, "testcase", classname=suite_name, name=name, time="0")
         if failure:

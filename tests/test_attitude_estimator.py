@@ -141,7 +141,7 @@ def test_chi_square_gate_rejects_a_wrong_measurement():
     assert np.all(np.abs(err[:2]) < 3 * np.sqrt(o.cov_diag[:2]) / ARCSEC)
 
 
-def test_reset_after_50_s_of_rejections_forces_the_next_measurement_in():
+def test_reset_after_50_s_without_an_accepted_measurement_forces_the_next_one_in():
     prof = profile()
     shift = 100                                       # from then on every measurement is 300" off
 
@@ -152,14 +152,33 @@ def test_reset_after_50_s_of_rejections_forces_the_next_measurement_in():
 
     outs, truths = run(prof, AttitudeEstimator(params_for(prof)), 200, mutate)
     resets = [i for i, o in enumerate(outs) if o.reset]
-    assert resets == [shift + 50]                    # first rejection at epoch shift.0, reset at shift + 50.0
-    assert all(o.status == Status.TRACKER_REJECTED for o in outs[shift:shift + 50])
-    # the measurement at shift + 50.0 is rejected and resets; the next is forced in, the rest agree
-    assert (outs[shift + 50].rejected, outs[shift + 50].accepted) == (1, 9)
-    assert outs[shift + 50].status == Status.GOOD
-    assert all(o.status == Status.GOOD and o.rejected == 0 for o in outs[shift + 51:])
+    # last acceptance at epoch shift - 0.1: the first measurement more than 50 s later (shift + 50.0)
+    # resets the filter and is itself forced in; the rest agree with it
+    assert resets == [shift + 50]
+    assert all(o.status == Status.TRACKER_REJECTED and o.rejected == 10 for o in outs[shift:shift + 50])
+    assert all(o.status == Status.GOOD and o.rejected == 0 for o in outs[shift + 50:])
     err = att_error(outs[-1], truths[-1]) / ARCSEC   # now following the (shifted) tracker
     assert abs(err[0] + 300.0) < 5.0, err
+
+
+def test_outage_longer_than_50_s_resets_once_on_the_first_valid_measurement():
+    prof = profile(ast1=f"cov_lsb_rad2 = {list(FINE_LSB)}\noutages = [[100.0, 180.0]]")
+    outs, truths = run(prof, AttitudeEstimator(params_for(prof)), 260)
+    resets = [i for i, o in enumerate(outs) if o.reset]
+    first_valid = next(i for i in range(100, 260) if outs[i].status & 0x2)
+    assert 178 <= first_valid <= 181 and resets == [first_valid]
+    assert all(o.status == Status.IMU_ONLY for o in outs[101:first_valid])
+    assert outs[first_valid].status == Status.GOOD and outs[first_valid].rejected == 0
+    err = np.array([att_error(o, t) for o, t in zip(outs[first_valid + 30:], truths[first_valid + 30:])]) / ARCSEC
+    sig = np.sqrt(np.array([o.cov_diag[:3] for o in outs[first_valid + 30:]])) / ARCSEC
+    assert np.mean(np.sum((err / sig) ** 2, axis=1)) < chi2.ppf(0.999, 3)
+
+
+def test_outage_shorter_than_50_s_does_not_reset():
+    prof = profile(ast1=f"cov_lsb_rad2 = {list(FINE_LSB)}\noutages = [[100.0, 140.0]]")
+    outs, _ = run(prof, AttitudeEstimator(params_for(prof)), 160)
+    assert not any(o.reset for o in outs)
+    assert all(o.status == Status.GOOD for o in outs[142:])
 
 
 def test_tracker_only_mode_with_two_failed_gyros():
@@ -258,3 +277,50 @@ def test_build47_propagates_on_tracker_rates_and_has_no_tracker_only_mode():
     assert est.p.process_noise_factor == 10.0
     err = np.array([att_error(o, t) for o, t in zip(outs[35:], truths[35:])]) / ARCSEC
     assert np.all(np.isfinite(err)) and np.max(np.abs(err)) < 600
+
+
+def test_quantised_covariance_from_the_start_neither_locks_out_nor_resets():
+    """Zero-variance measurements cannot start the filter nor be gated before it has converged:
+    started on quantised covariances it still rejects about half (Fig 15) and stays healthy."""
+    prof = profile(ast1=QUANT_AST1)
+    outs, truths = run(prof, AttitudeEstimator(params_for(prof, (QUANT_LSB,) * 3)), 300)
+    assert not any(o.reset for o in outs)
+    acc, rej = sum(o.accepted for o in outs[60:]), sum(o.rejected for o in outs[60:])
+    assert 0.35 < rej / (acc + rej) < 0.65, rej / (acc + rej)
+    err = np.array([att_error(o, t) for o, t in zip(outs[60:], truths[60:])]) / ARCSEC
+    assert np.all(np.sqrt(np.mean(err[:, :2] ** 2, axis=0)) < 4.5), err   # under the tracker's cross noise
+    bias_err = outs[-1].bias_deg_h - body_bias_truth(prof, truths[-1])
+    assert np.all(np.abs(bias_err[:2]) < 0.05), bias_err
+
+
+def test_a_zero_variance_measurement_cannot_initialise_the_filter():
+    prof = profile()
+
+    def mutate(i, samples, trackers):            # the first 3 s report a zero cross-boresight term
+        if i < 3:
+            trackers = [(n, replace(m, cov=(0, m.cov[1], m.cov[2]))) for n, m in trackers]
+        return samples, trackers
+
+    outs, truths = run(prof, AttitudeEstimator(params_for(prof)), 6, mutate)
+    assert all(np.isnan(o.q).all() and o.rejected == 10 and o.accepted == 0 for o in outs[:3])
+    assert outs[3].accepted == 10
+    e = att_error(outs[5], truths[5])
+    assert e @ (e / outs[5].cov_diag[:3]) < chi2.ppf(0.999, 3)
+
+
+def test_build47_substituted_rate_is_a_one_second_least_squares_fit_with_its_covariance():
+    """Quaternions 0.1 s apart over the last second, 41" noise: the slope's spread matches its reported covariance,
+    the closed form sigma sqrt(12 / (n (n^2 - 1))) / dt (a two-point difference would be 5x worse)."""
+    from fsw_under_test.attitude.tracker_meas import TrackerMeasurement
+    rng, rate, sigma = np.random.default_rng(3), np.array([0.0, 5e-4, 0.0]), 41.0 * ARCSEC
+    r = np.eye(3) * sigma ** 2
+    fits = []
+    for _ in range(400):
+        ms = [TrackerMeasurement("ast1", 0.1 * k, True, q := Rotation.from_rotvec(rate * 0.1 * k + rng.normal(0, sigma, 3)),
+                                 q, r, np.full(3, sigma ** 2)) for k in range(12)]
+        fits.append(Build47Estimator._tracker_rate_at(ms, 1.15))
+    slopes = np.array([f[0] for f in fits])
+    closed = sigma * np.sqrt(12 / (11 * 120)) / 0.1        # 11 epochs span the last second
+    assert np.allclose(np.sqrt(np.diag(fits[0][1])), closed, rtol=1e-6)
+    assert np.allclose(slopes.std(axis=0), closed, rtol=0.15), (slopes.std(axis=0), closed)
+    assert np.allclose(slopes.mean(axis=0), rate, atol=4 * closed / np.sqrt(400))

@@ -1,8 +1,17 @@
 """The 1 Hz attitude estimation task of Build 4.9 (AAS 06-086, "Additional Software Changes").
 
 Each second: propagate the MEKF over the last second's IMU samples at their (corrected) time tags,
-update it with each tracker measurement at its latency-corrected epoch after a chi-square gate;
-50 s of consecutive rejections reset the filter and force the next measurement in. When the gyro
+update it with each tracker measurement at its latency-corrected epoch after a chi-square gate.
+Reset: when 50 s pass without an accepted tracker measurement (all rejected, or none valid), the
+first valid measurement after that resets the covariance (bias estimate kept) and is forced in.
+Forced measurements (initialisation, reset, return from tracker-only mode) must report a positive
+definite covariance: one with a zero term (the quantised cross-boresight variance reading 0) would
+collapse the large covariance onto a wrong bias and lock the gate out, so it is refused (counted
+as rejected, the filter not started or updated) and the next measurement with a usable covariance
+is taken instead. The same holds until the filter has converged (bias sigma under
+converged_bias_sigma_deg_h on every axis, e.g. during the first seconds after a start or reset):
+only then is such a measurement gated like any other, and the chi-square test rejects it because
+the filter's own attitude covariance is small (the paper's Fig 15 toggling 6/7). When the gyro
 data are lost (fewer than min_imu_intervals good intervals) the filter is not run: tracker-only
 mode takes the attitude from the latest valid tracker and the rate from its quaternion sequence;
 when the gyros come back the filter restarts from that attitude (bias kept, next measurement forced).
@@ -23,6 +32,8 @@ from fsw_under_test.attitude.timeline import ImuSample, Intervals, build_interva
 from fsw_under_test.attitude.tracker_meas import ARCSEC, TrackerMeasurement, decode_tracker
 from fsw_under_test.attitude.tracker_only import Coast, tracker_only
 
+RESET_TOLERANCE_S = 1e-6   # time-tag arithmetic: a measurement exactly reset_after_s later does not reset
+
 
 class AttitudeEstimator:
     def __init__(self, params: EstimatorParams | None = None) -> None:
@@ -33,7 +44,7 @@ class AttitudeEstimator:
         self.coast: Coast | None = None          # set while in tracker-only mode
         self._carry: ImuSample | None = None     # the previous second's last usable sample
         self._force = False                      # next measurement goes in without the gate
-        self._rejected_since: float | None = None
+        self._last_accepted: float | None = None  # epoch of the latest accepted measurement
         self._mask: np.ndarray | None = None     # gyro set in use
         self._history: list[TrackerMeasurement] = []
 
@@ -80,6 +91,9 @@ class AttitudeEstimator:
         self._check_gyro_set(iv)
         nu, chi2, used, accepted, rejected, reset = NAN3, np.nan, False, 0, 0, False
         for m in valid:
+            if self.filter is None and not m.informative:
+                rejected += 1                    # cannot initialise the filter: wait for the next
+                continue
             if self.filter is None:
                 self._start(m)
             self._propagate(iv, m.epoch)
@@ -124,20 +138,33 @@ class AttitudeEstimator:
             f.met = t
 
     def _measure(self, m: TrackerMeasurement) -> tuple[bool, np.ndarray, float, bool]:
-        """Gate and update; (used, innovation, chi-square, reset)."""
+        """Reset check, gate and update; (used, innovation, chi-square, reset)."""
         f = self.filter
+        reset = self._reset_due(m.epoch)
+        if reset:
+            f.P, self._force = self._p0(), True  # bias estimate kept
         nu, s = f.innovation(m.q, m.r)
         chi2 = chi_square(nu, s)
+        if not m.informative and (self._force or not self._converged()):
+            return False, nu, chi2, reset        # refused: a zero variance must not be forced in
         if self._force or chi2 <= self.p.chi2_threshold:
             f.update(nu, s, m.r)
-            self._force, self._rejected_since = False, None
-            return True, nu, chi2, False
-        if self._rejected_since is None:
-            self._rejected_since = m.epoch
-        elif m.epoch - self._rejected_since >= self.p.reset_after_s:
-            f.P, self._force, self._rejected_since = self._p0(), True, None   # bias estimate kept
-            return False, nu, chi2, True
-        return False, nu, chi2, False
+            self._force, self._last_accepted = False, m.epoch
+            return True, nu, chi2, reset
+        return False, nu, chi2, reset
+
+    def _converged(self) -> bool:
+        """Bias sigma below its flight-parameter limit on every axis: only then may a measurement
+        with a zero variance term go through the gate (its update collapses the attitude
+        covariance on that axis and moves the bias by up to ~5 bias sigmas)."""
+        limit = self.p.converged_bias_sigma_deg_h * DEG_H
+        return bool(np.all(np.diag(self.filter.P)[3:] < limit ** 2))
+
+    def _reset_due(self, epoch: float) -> bool:
+        """More than reset_after_s since the latest accepted measurement (none pending forced)."""
+        if self._force or self._last_accepted is None:
+            return False
+        return epoch - self._last_accepted > self.p.reset_after_s + RESET_TOLERANCE_S
 
     # --- tracker-only mode ---------------------------------------------------------------------
     def _tracker_only_second(self, second: int, end: float, valid: list[TrackerMeasurement]) -> AttitudeSecond:

@@ -23,6 +23,7 @@ class EstimatorParams:
     reset_after_s: float = 50.0           # consecutive rejections before a filter reset
     att_sigma0_arcsec: float = 3600.0     # attitude sigma at (re)initialisation
     bias_sigma0_deg_h: float = 1.0        # bias sigma at start, reset and gyro-set change
+    converged_bias_sigma_deg_h: float = 0.05  # below it, zero-variance measurements may be gated
     min_imu_intervals: int = 50           # good gyro intervals per second, else tracker-only mode
     misalignment_time_constant_s: float = 1800.0
 
@@ -35,7 +36,7 @@ class EstimatorParams:
         """Keys (all optional): att_arw_deg_rt_h, att_brw_deg_h_rt_h, att_process_noise_factor,
         gyro_misalignment_arcsec (8), gyro_scale_factor_ppm (4), gyro_asym_scale_factor_ppm (4),
         trk_cov_scale_rad2 (3), trk_cov_bias_rad2 (3), trk_latency_s, ast2_alignment_arcsec (3),
-        att_chi2_threshold, att_reset_after_s, att_sigma0_arcsec, att_bias_sigma0_deg_h,
+        att_chi2_threshold, att_reset_after_s, att_sigma0_arcsec, att_bias_sigma0_deg_h, att_converged_bias_sigma_deg_h,
         att_min_imu_intervals, att_misalignment_tau_s."""
         d = cls()
         cal = GyroCalibration.from_flight_params(p.get("gyro_misalignment_arcsec"), p.get("gyro_scale_factor_ppm"),
@@ -51,5 +52,6 @@ class EstimatorParams:
                    float(p.get("att_reset_after_s", d.reset_after_s)),
                    float(p.get("att_sigma0_arcsec", d.att_sigma0_arcsec)),
                    float(p.get("att_bias_sigma0_deg_h", d.bias_sigma0_deg_h)),
+                   float(p.get("att_converged_bias_sigma_deg_h", d.converged_bias_sigma_deg_h)),
                    int(p.get("att_min_imu_intervals", d.min_imu_intervals)),
                    float(p.get("att_misalignment_tau_s", d.misalignment_time_constant_s)))

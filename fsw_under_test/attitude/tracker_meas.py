@@ -40,6 +40,13 @@ class TrackerMeasurement:
     r: np.ndarray             # (3, 3) body-frame covariance, rad^2
     variance: np.ndarray      # (3,) tracker-axis variances, rad^2
 
+    @property
+    def informative(self) -> bool:
+        """The reported covariance is positive definite (no term reads 0): only such a measurement
+        may initialise the filter or be forced in at a reset, since a zero variance would
+        collapse a large covariance on that axis, bias error and all (AAS 06-086, Fig 15)."""
+        return bool(np.all(self.variance > 0.0))
+
 
 def tracker_variance(raw: tuple[int, int, int], params: TrackerParams) -> np.ndarray:
     var = np.asarray(raw, float) * np.asarray(params.cov_scale) + np.asarray(params.cov_bias)

@@ -17,7 +17,8 @@ from harness.fsw_process import FswProcess
 from harness.links import DownlinkFaults, HarnessLink
 from harness.recorder import RunRecorder
 from icd.framing import Frame
-from icd.messages import (READY_SECOND, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello, ImuPull, Message, Stop, Sync,
+from icd.messages import (READY_SECOND, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello,
+                          ImuPull, Message, Stop, Sync,
                           TrackerMessage, TRACKER_CAN_IDS)
 
 POLL_S = 0.05            # longest single wait, so a dead FSW is noticed quickly

@@ -6,7 +6,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from devices.gyro_model import misaligned_axes
-from icd.geometry import GYRO_AXES
 from icd.messages import QUATERNION_LSB, TRACKER_VALID, TrackerMessage
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape
 from fsw_under_test.attitude.mekf import GyroNoise, Mekf, chi_square, compose_increments

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from icd.framing import Frame, make_framing
-from icd.messages import (ALL_MESSAGES, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello, ImuPull, Stop, Sync,
+from icd.messages import (ALL_MESSAGES, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello,
+                          ImuPull, Stop, Sync,
                           TRACKER_CAN_IDS, TrackerMessage)
 from icd_strategies import any_message, message_of
 

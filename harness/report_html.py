@@ -61,11 +61,26 @@ ATTITUDE_KEYS = ("attitude_error_rms_arcsec", "attitude_error_max_arcsec", "bias
                  "tracker_only_seconds", "attitude_resets", "misalignment_error_max_arcsec")
 
 
+GROWTH_DEG_H_PER_H = 0.01   # a bias-error trend above this, per hour, is growth "as in Fig 2"
+
+
+def bias_verdict(metrics: dict) -> str:
+    """One sentence for the G&C reader: does the bias estimate leave its 3-sigma, and does it grow?"""
+    slope, inside = metrics.get("bias_error_slope_max_deg_h_per_h"), metrics.get("bias_within_3sigma_fraction")
+    if slope is None or inside is None:
+        return "Too few scored seconds for a bias verdict."
+    grows = "grows" if slope > GROWTH_DEG_H_PER_H else "does not grow"
+    return (f"The bias error {grows} as in the paper's Fig 2 (largest trend {slope:.4g} deg/h per hour, "
+            f"growth above {GROWTH_DEG_H_PER_H:g}) and stays inside the filter's 3-sigma in "
+            f"{100 * inside:.0f} % of scored seconds (max error {_fmt(metrics.get('bias_error_max_deg_h'))} deg/h).")
+
+
 def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
     if figures is None:
         return ""
     rows = [(k, summary.metrics.get(k)) for k in ATTITUDE_KEYS]
-    return ("<h2>Attitude filter</h2><table>" + _rows(rows) + "</table>"
+    return ("<h2>Attitude filter</h2>" f"<p><b>{escape(bias_verdict(summary.metrics))}</b></p><table>"
+            + _rows(rows) + "</table>"
             f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
 
 

@@ -6,13 +6,12 @@ the MET elapsed since the last pull for the tag, the last increment rate for the
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from icd.geometry import GYRO_AXES
+from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
 from icd.messages import (ACCEL_LSB_M_S, ACCEL_VALID_BITS, COUNTER_MODULUS, GYRO_LSB_RAD,
                           GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, SAMPLE_NEW,
                           SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID,
@@ -146,29 +145,11 @@ class MessageCounter:
 
 def body_rates(d_angle: np.ndarray, dt: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Least-squares body rates (n, 3) from gyro angle increments (n, 4) over dt (n,), using the
-    gyros valid (n, 4) in both messages; NaN rows where fewer than 3 are valid."""
-    d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(valid).astype(bool)
-    rates = np.full((len(d_angle), 3), np.nan)
-    gyro_rates = d_angle / np.reshape(dt, (-1, 1))
-    keys = valid @ (1 << np.arange(valid.shape[1]))       # one integer per validity mask
-    for key in (keys[:1] if np.all(keys == keys[0]) else np.unique(keys)):
-        rows = keys == key
-        solve = _least_squares(int(key))
-        if solve is not None:
-            rates[rows] = gyro_rates[rows] @ solve.T
-    return rates
+    gyros valid (n, 4) in both messages, on the nominal axes; NaN rows where fewer than 3 are valid."""
+    return body_increments(d_angle, valid, NOMINAL_GYROS) / np.reshape(dt, (-1, 1))
 
 
-@functools.lru_cache(maxsize=16)
-def _least_squares(mask_bits: int) -> np.ndarray | None:
-    """(3, 4) map from gyro rates to the least-squares body rate, zero for the excluded gyros
-    (the per-pull hot path: computed once per validity mask)."""
-    use = np.array([bool(mask_bits >> i & 1) for i in range(len(GYRO_AXES))])
-    if use.sum() < 3:
-        return None
-    solve = np.zeros((3, len(GYRO_AXES)))
-    solve[:, use] = np.linalg.pinv(GYRO_AXES[use])
-    return solve
+NOMINAL_GYROS = GyroCalibration()   # the 50 Hz path uses the nominal axes, as the paper's rates do
 
 
 class SecondPulls:

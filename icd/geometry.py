@@ -35,15 +35,6 @@ def gyro_error_axes(axes: np.ndarray = GYRO_AXES) -> tuple[np.ndarray, np.ndarra
     return u, v
 
 
-def rates_from_gyros(gyro_rates: np.ndarray, valid: np.ndarray | None = None,
-                     axes: np.ndarray = GYRO_AXES) -> np.ndarray:
-    """Least-squares body rate from gyro-axis rates, using only the valid gyros (>= 3 needed)."""
-    use = np.ones(len(axes), bool) if valid is None else np.asarray(valid, bool)
-    if use.sum() < 3:
-        raise ValueError(f"{use.sum()} valid gyros: at least 3 are needed for a body rate")
-    return np.linalg.lstsq(axes[use], np.asarray(gyro_rates)[..., use].T, rcond=None)[0].T
-
-
 # Nominal optical alignments: tracker frame T (boresight +Z_T) in body coordinates.
 # AST1 looks along body +Z, AST2 along body +X; both are normal to the Sun line (-Y).
 TRACKER_ALIGNMENTS = {

@@ -69,11 +69,12 @@ def body_increments(d_angle: np.ndarray, valid: np.ndarray, cal: GyroCalibration
     d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(valid).astype(bool)
     angles = cal.axis_angles(d_angle)
     out = np.full((len(angles), 3), np.nan)
-    for mask in np.unique(valid, axis=0):
-        if mask.sum() < MIN_GYROS:
-            continue
-        rows = np.all(valid == mask, axis=1)
-        out[rows] = angles[rows][:, mask] @ solver(cal, mask)[0].T
+    keys = valid @ np.array([1, 2, 4, 8])                # one integer per validity mask
+    for key in (keys[:1] if np.all(keys == keys[0]) else np.unique(keys)):   # the per-pull hot path
+        rows = keys == key
+        mask = valid[np.argmax(rows)]
+        if mask.sum() >= MIN_GYROS:
+            out[rows] = angles[rows][:, mask] @ solver(cal, mask)[0].T
     return out
 
 

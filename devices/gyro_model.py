@@ -4,9 +4,16 @@ Sensed angle of gyro i (rad), with a'_i its true (misaligned) input axis:
   (1 + sf_i) int a'_i.w dt + asf_i int |a'_i.w| dt + int b_i dt + ARW walk,
 b_i = bias + bias random walk. The counter is floor(counter_start + angle / LSB) of the exact
 accumulated angle, so the quantisation error never accumulates.
+
+Failures apply for met in [met, end_met) (end_met = inf: permanent). "dead": the counter freezes
+at its last pre-failure value and the valid bit is false; "stuck": frozen too but reported valid;
+"noisy": the ARW is multiplied by noise_factor. When a dead/stuck failure ends, the HRG has kept
+integrating all along (a readout dropout), so the counter jumps back to the true accumulated angle
+and the valid bit is true again; noise added while "noisy" stays in the accumulated angle.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +40,10 @@ class GyroFailureSpec:
     met: float         # failure instant
     mode: str          # "dead" | "stuck" | "noisy"
     noise_factor: float = 100.0
+    end_met: float = math.inf   # the failure ends here (applies for met <= t < end_met)
+
+    def active(self, t: np.ndarray) -> np.ndarray:
+        return (t >= self.met) & (t < self.end_met)
 
 
 @dataclass
@@ -51,14 +62,16 @@ class GyroModel:
         self.arw = np.radians(section.arw_deg_rt_h) / 60.0                 # rad/sqrt(s)
         self.brw = section.brw_deg_h_rt_h * DEG_H / 60.0                   # rad/s/sqrt(s)
         self.counter_start = np.asarray(section.counter_start, float)
-        self.failures = [GyroFailureSpec(GYRO_NAMES.index(f.gyro), start_met + f.at_s, f.mode, f.noise_factor)
+        self.failures = [GyroFailureSpec(GYRO_NAMES.index(f.gyro), start_met + f.at_s, f.mode, f.noise_factor,
+                                         math.inf if f.until_s is None else start_met + f.until_s)
                          for f in section.failures]
         self.rngs = rngs
         self._bias = np.asarray(section.bias_deg_h, float) * DEG_H       # rad/s, walks
         self._t_prev: float | None = None
         self._noise_angle = np.zeros(4)     # integral of bias + ARW walk since the first sample
         self._ref: np.ndarray | None = None  # deterministic angle at the first sample
-        self._frozen = self.counter_start.copy()   # last count before a dead/stuck failure
+        # per failure: the last count before it (what a dead/stuck gyro reads while failed)
+        self._frozen = [float(self.counter_start[f.gyro]) for f in self.failures]
 
     def _deterministic(self, t: np.ndarray) -> np.ndarray:
         signed = self.motion.axis_angle(t, self.axes)
@@ -69,7 +82,7 @@ class GyroModel:
         factor = np.ones((len(t), 4))
         for f in self.failures:
             if f.mode == "noisy":
-                factor[t >= f.met, f.gyro] *= f.noise_factor
+                factor[f.active(t), f.gyro] *= f.noise_factor
         return factor
 
     def _noise(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,14 +106,15 @@ class GyroModel:
         bias, noise = self._noise(t)
         counts = np.floor(self.counter_start + (det - self._ref + noise) / GYRO_LSB_RAD)
         valid = np.ones((len(t), 4), bool)
-        for f in sorted(self.failures, key=lambda f: f.met):
+        for k in sorted(range(len(self.failures)), key=lambda k: self.failures[k].met):
+            f = self.failures[k]
             if f.mode == "noisy":
                 continue
-            failed = t >= f.met
-            before = np.flatnonzero(~failed)
+            before = np.flatnonzero(t < f.met)
             if before.size:
-                self._frozen[f.gyro] = counts[before[-1], f.gyro]
-            counts[failed, f.gyro] = self._frozen[f.gyro]
+                self._frozen[k] = counts[before[-1], f.gyro]
+            failed = f.active(t)
+            counts[failed, f.gyro] = self._frozen[k]
             if f.mode == "dead":
                 valid[failed, f.gyro] = False
         return GyroSamples(np.mod(counts, 65536).astype(np.uint16), valid, bias / DEG_H)

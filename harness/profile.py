@@ -67,6 +67,13 @@ class GyroFailure(_Section):
     at_s: float = Field(ge=0)               # seconds after start
     mode: Literal["dead", "stuck", "noisy"]
     noise_factor: float = Field(default=100.0, gt=0)   # for "noisy": ARW multiplied by this
+    until_s: float | None = Field(default=None, gt=0)  # seconds after start when it ends; None: permanent
+
+    @model_validator(mode="after")
+    def _ends_after_it_starts(self):
+        if self.until_s is not None and self.until_s <= self.at_s:
+            raise ValueError(f"'until_s' ({self.until_s:g}) must be greater than 'at_s' ({self.at_s:g})")
+        return self
 
 
 class GyroSection(_Section):

@@ -207,10 +207,10 @@ class _Run:
             ast2_rel_misalignment_arcsec=self.rel_misalignment.copy())
 
     def _working(self, met: float) -> np.ndarray:
-        """Gyros whose output still follows the rate at met (dead or stuck ones do not)."""
+        """Gyros whose output follows the rate at met (dead or stuck ones do not until their failure ends)."""
         use = np.ones(4, bool)
         for f in self.imu.gyros.failures:
-            if f.mode in ("dead", "stuck") and met >= f.met:
+            if f.mode in ("dead", "stuck") and f.met <= met < f.end_met:
                 use[f.gyro] = False
         return use
 

@@ -324,3 +324,28 @@ def test_build47_substituted_rate_is_a_one_second_least_squares_fit_with_its_cov
     assert np.allclose(np.sqrt(np.diag(fits[0][1])), closed, rtol=1e-6)
     assert np.allclose(slopes.std(axis=0), closed, rtol=0.15), (slopes.std(axis=0), closed)
     assert np.allclose(slopes.mean(axis=0), rate, atol=4 * closed / np.sqrt(400))
+
+
+def test_gyro_propagation_adds_no_walk_at_second_boundaries():
+    """Noise-free, quantised gyros on the true IMU timing (samples never on the second boundary)
+    and a zero bias known exactly: 600 s of gyro-only propagation must keep the attitude to the
+    gyros' quantisation. Carrying each second's extrapolation to the boundary into the next
+    second would lock one interval's quantisation error, scaled up, in every second: a walk of
+    ~0.5 arcsec here."""
+    prof = profile(gyros="arw_deg_rt_h = 0.0\nbrw_deg_h_rt_h = 0.0\nbias_deg_h = [0.0, 0.0, 0.0, 0.0]")
+
+    def known_bias(i, est):
+        if i == 2:
+            est.filter.bias[:] = 0.0
+
+    def trackers_first_second_only(i, samples, trackers):
+        return samples, trackers if i < 2 else []
+
+    outs, truths = run(prof, AttitudeEstimator(params_for(prof)), 600, trackers_first_second_only, known_bias)
+    def inertial_error(i):     # the body-frame error turns with the spin; q_true q_est^-1 does not
+        return (Rotation.from_quat(truths[i].att_q[-1]) * Rotation.from_quat(outs[i].q).inv()).as_rotvec()
+
+    drift = [(inertial_error(i) - inertial_error(2)) / ARCSEC for i in range(2, 600)]
+    late_rms = np.sqrt(np.mean(np.square(drift[-200:]), axis=0))
+    assert np.all(late_rms < 0.04), late_rms
+    assert all(o.status == Status.IMU_ONLY for o in outs[2:])

@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from fsw_under_test.attitude.estimator import AttitudeEstimator
+from fsw_under_test.attitude.mekf import Mekf
 from fsw_under_test.attitude.params import EstimatorParams
 from fsw_under_test.attitude.timeline import ImuSample, Intervals, build_intervals
 from fsw_under_test.attitude.tracker_meas import TrackerMeasurement
@@ -77,14 +78,15 @@ class Build47Estimator(AttitudeEstimator):
         t = np.array([m.epoch for m in window])
         return rate, last.r / float(np.sum((t - t.mean()) ** 2))
 
-    def _propagate(self, iv: Intervals, t: float) -> None:
-        t0 = self.filter.met
-        super()._propagate(iv, t)
+    def _propagate(self, iv: Intervals, t: float, f: Mekf | None = None) -> None:
+        f = f or self.filter
+        t0 = f.met
+        super()._propagate(iv, t, f)
         overlap = [(min(e, t) - max(s, t0), c) for s, e, c in self._bridged if min(e, t) > max(s, t0)]
         if overlap:
             bridged = sum(dt for dt, _ in overlap)
             cov = sum(dt * c for dt, c in overlap) / bridged
-            self.filter.P[:3, :3] += bridged ** 2 * cov
+            f.P[:3, :3] += bridged ** 2 * cov
 
     def _imu_good(self, intervals: Intervals) -> bool:
         return bool(intervals.good.any())        # no tracker-only mode in Build 4.7

@@ -99,8 +99,8 @@ class AttitudeEstimator:
             self._propagate(iv, m.epoch)
             used, nu, chi2, did_reset = self._measure(m)
             accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
-        if self.filter is not None:
-            self._propagate(iv, end)
+        if self.filter is not None:      # commit only up to the last sample: see _published
+            self._propagate(iv, min(end, float(iv.end[iv.good][-1])))
         status = Status(IMU_GOOD | (TRACKER_VALID if valid else 0) | (TRACKER_USED if valid and used else 0))
         return self._publish(second, end, iv, status, nu, chi2, accepted, rejected, reset)
 
@@ -130,8 +130,8 @@ class AttitudeEstimator:
             self.filter.P[3:, 3:] += (self.p.bias_sigma0_deg_h * DEG_H) ** 2 * np.eye(3)
         self._mask = mask
 
-    def _propagate(self, iv: Intervals, t: float) -> None:
-        f = self.filter
+    def _propagate(self, iv: Intervals, t: float, f: Mekf | None = None) -> None:
+        f = f or self.filter
         if t > f.met:
             inc, dts, shape = iv.slice(f.met, t)
             f.propagate(inc, dts, shape)
@@ -166,6 +166,16 @@ class AttitudeEstimator:
             return False
         return epoch - self._last_accepted > self.p.reset_after_s + RESET_TOLERANCE_S
 
+    def _published(self, iv: Intervals, end: float) -> Mekf:
+        """A copy of the filter predicted from its last sample to the end of the frame. The filter
+        itself stays at the last sample: committing the extrapolation would lock one interval's
+        gyro quantisation and noise, scaled up, into the attitude every second (a random walk
+        several times the gyro's own ARW), since the next second starts from the frame boundary."""
+        f = self.filter
+        copy = Mekf(f.q, f.bias.copy(), f.P.copy(), f.met, f.noise)
+        self._propagate(iv, end, copy)
+        return copy
+
     # --- tracker-only mode ---------------------------------------------------------------------
     def _tracker_only_second(self, second: int, end: float, valid: list[TrackerMeasurement]) -> AttitudeSecond:
         self.coast = tracker_only(valid, self._history, self.coast, end)
@@ -174,7 +184,7 @@ class AttitudeEstimator:
 
     # --- output --------------------------------------------------------------------------------
     def _publish(self, second, end, iv, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
-        f = self.filter
+        f = self._published(iv, end) if iv is not None and self.filter is not None else self.filter
         bias = f.bias if f is not None else NAN3
         cov = np.diag(f.P).copy() if f is not None else np.full(6, np.nan)
         if self.coast is not None:

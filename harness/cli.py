@@ -155,8 +155,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
             print(f"hil: seed {r['seed']} broke (exit {r['exit_code']}): see {r['out_dir']}/hil.log")
     nees = ensemble.consistency.get("nees", {})
     if nees.get("samples"):
-        print(f"hil: ensemble NEES {nees['mean']:.3f} in [{nees['effective_bound_low']:.3f}, "
-              f"{nees['effective_bound_high']:.3f}]: {'inside' if nees['mean_in_effective_bounds'] else 'OUTSIDE'}")
+        print(f"hil: ensemble NEES {nees['mean']:.3f} in [{nees['run_bound_low']:.3f}, "
+              f"{nees['run_bound_high']:.3f}] ({nees['runs']} runs): {'inside' if nees['mean_in_run_bounds'] else 'OUTSIDE'}")
     for name, path in outputs.items():
         print(f"hil: {name}: {path}")
     return ensemble.exit_code

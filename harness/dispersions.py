@@ -70,13 +70,17 @@ def disperse(profile: Profile, seed: int) -> tuple[Profile, dict[str, list[float
     return dispersed, {k: v.tolist() for k, v in offsets.items()}
 
 
-def body_bias_deg_h(gyro_bias_deg_h: np.ndarray, true_axes: np.ndarray, use: np.ndarray) -> np.ndarray:
+def body_bias_deg_h(gyro_bias_deg_h: np.ndarray, true_axes: np.ndarray, use: np.ndarray,
+                    scale: np.ndarray | None = None) -> np.ndarray:
     """Body-frame bias a gyro set shows: least squares of the true gyro biases on the TRUE input
-    axes of the gyros in use (NaN with fewer than 3). What a calibrated FSW's filter converges to."""
+    axes of the gyros in use (NaN with fewer than 3). What a calibrated FSW's filter converges to:
+    it divides each gyro's output, bias included, by its scale (1 + sf + asf sign(rate)), so with
+    `scale` given the biases are divided by it too (0.55 deg/h x 214 ppm on gyro A: 1e-4 deg/h)."""
     use = np.asarray(use, bool)
     if use.sum() < 3:
         return np.full(3, np.nan)
-    return np.linalg.lstsq(true_axes[use], np.asarray(gyro_bias_deg_h, float)[use], rcond=None)[0]
+    bias = np.asarray(gyro_bias_deg_h, float) / (1.0 if scale is None else np.asarray(scale, float))
+    return np.linalg.lstsq(true_axes[use], bias[use], rcond=None)[0]
 
 
 def true_gyro_axes(profile: Profile) -> np.ndarray:

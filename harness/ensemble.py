@@ -1,14 +1,17 @@
 """Monte Carlo aggregation: the runs' summary.json and attitude_series.npz -> ensemble figures.
 
 Criteria: pass rate of each profile criterion (matched by position: a summary lists the profile's
-criteria in order). NEES / NIS: (a) the mean over runs and time against the chi-square interval
-for all samples taken as independent, and against the effective one (the sum of the runs'
-effective sample counts, harness.consistency); the effective one gives the ensemble NEES verdict,
-which fails the ensemble like a failed run. (b) At each second, the mean over the M runs
-(independent) against chi2.ppf([.025, .975], d M) / M, and the fraction of seconds inside
-(about 0.95 when consistent). Spread: per axis, the RMS and std over runs of the final error
-against the filter's RMS final sigma; a consistent filter gives rms/sigma inside
-sqrt(chi2.ppf([.025, .975], M) / M).
+criteria in order). NEES / NIS: (a) the mean over runs and time against three 95 % intervals:
+all samples taken as independent (far too narrow for NEES), the sum of the runs' effective sample
+counts (harness.consistency: still too narrow, since a bias error outlasts the scored window and
+the autocorrelation estimate cannot see that), and the runs as the independent samples,
+chi2.ppf([.025, .975], d M) / M for M runs. The last gives the verdict, which fails the ensemble
+like a failed run: runs are independent, and a run's time average varies no more than one of its
+samples, so the interval holds however long the errors stay correlated within a run. (b) At each
+second, the mean over the M runs (independent) against the same chi2.ppf([.025, .975], d M) / M,
+and the fraction of seconds inside (about 0.95 when consistent). Spread: per axis, the RMS and std
+over runs of the final error against the filter's RMS final sigma; a consistent filter gives
+rms/sigma inside sqrt(chi2.ppf([.025, .975], M) / M).
 """
 from __future__ import annotations
 
@@ -100,6 +103,8 @@ def ensemble_test(series: list[AttitudeSeries], summaries: list[dict], t0: float
     low, high = chi2_mean_interval(dof, n)
     n_eff = sum(float(s["metrics"].get(f"{prefix}_effective_samples") or 0.0) for s in summaries) or float(n)
     e_low, e_high = chi2_mean_interval(dof, n_eff)
+    runs = int(np.any(finite, axis=1).sum())
+    r_low, r_high = chi2_mean_interval(dof, runs)
     m_t = finite.sum(axis=0)
     per_time = np.where(m_t > 0, np.nansum(table, axis=0) / np.maximum(m_t, 1), np.nan)
     m_safe = np.maximum(m_t, 1)
@@ -108,6 +113,8 @@ def ensemble_test(series: list[AttitudeSeries], summaries: list[dict], t0: float
     return {"mean": mean, "samples": n, "bound_low": low, "bound_high": high, "mean_in_bounds": int(low <= mean <= high),
             "effective_samples": n_eff, "effective_bound_low": e_low, "effective_bound_high": e_high,
             "mean_in_effective_bounds": int(e_low <= mean <= e_high),
+            "runs": runs, "run_bound_low": r_low, "run_bound_high": r_high,
+            "mean_in_run_bounds": int(r_low <= mean <= r_high),
             "per_second_runs": int(m_t.max()), "per_second_fraction_in_bounds": float(inside[m_t > 0].mean()),
             "run_means": [float(np.nanmean(row)) if np.isfinite(row).any() else None for row in table]}
 
@@ -169,7 +176,7 @@ def aggregate(profile_name: str, labels: list[str], fsw: str, link: str, outcome
     consistency, spreads = attitude_ensemble(outcomes)
     code = exit_code(outcomes)
     nees = consistency.get("nees", {})
-    if code == EXIT_PASS and nees.get("samples") and not nees["mean_in_effective_bounds"]:
+    if code == EXIT_PASS and nees.get("samples") and not nees["mean_in_run_bounds"]:
         code = EXIT_FAIL        # junit's ensemble NEES case fails: so does the exit status
     return Ensemble(profile_name, fsw, link, [o.seed for o in outcomes], code == EXIT_PASS, code, runs,
                     criteria_pass_rates(labels, outcomes), consistency, spreads)

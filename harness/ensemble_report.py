@@ -32,9 +32,9 @@ def junit_cases(e: Ensemble) -> list[tuple[str, str | None]]:
     cases.append(("every run completed", f"broken seeds: {broken}" if broken else None))
     nees = e.consistency.get("nees", {})
     if nees.get("samples"):
-        ok = nees["mean_in_effective_bounds"] == 1
+        ok = nees["mean_in_run_bounds"] == 1
         cases.append((f"ensemble NEES mean {nees['mean']:.3g} inside its 95 % interval "
-                      f"[{nees['effective_bound_low']:.3g}, {nees['effective_bound_high']:.3g}]",
+                      f"[{nees['run_bound_low']:.3g}, {nees['run_bound_high']:.3g}] ({nees['runs']} runs)",
                       None if ok else "ensemble NEES outside its 95 % interval"))
     return cases
 
@@ -57,8 +57,8 @@ def fig_nees_runs(e: Ensemble) -> str:
     fig, ax = plt.subplots(figsize=(10, 3))
     ax.plot(e.seeds[:len(nees["run_means"])], nees["run_means"], "o", label="run time-average")
     ax.axhline(nees["mean"], color="C0", lw=1, label=f"ensemble mean {nees['mean']:.3g}")
-    ax.axhspan(nees["effective_bound_low"], nees["effective_bound_high"], color="g", alpha=0.2,
-               label="ensemble 95 % interval (effective samples)")
+    ax.axhspan(nees["run_bound_low"], nees["run_bound_high"], color="g", alpha=0.2,
+               label="ensemble 95 % interval (runs independent)")
     ax.axhline(6, color="k", lw=0.8)
     ax.set(xlabel="seed", ylabel="mean NEES (6 dof)", title="NEES per run and for the ensemble")
     ax.legend(fontsize=8)

@@ -7,10 +7,15 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from devices.gyro_model import misaligned_axes
+from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
+from fsw_under_test.imu import ImuUnwrapper
+from icd.messages import ImuPull
 from harness.cli import main
-from harness.dispersions import disperse, relative_misalignment_arcsec
+from harness.consistency import autocorrelation_time, chi2_mean_interval
+from harness.dispersions import body_bias_deg_h, disperse, relative_misalignment_arcsec, true_gyro_axes
 from harness.ensemble import RunOutcome, aggregate
 from harness.profile import parse_profile
 from harness.attitude_series import load_attitude_series
@@ -46,19 +51,46 @@ def test_scenario_uses_the_seeds_devices():
 
 def test_body_bias_truth_uses_true_axes_and_working_gyros():
     """b = A_true c + p n (n: parity vector, A_true^T n = 0): the 4-gyro body bias is c whatever p;
-    once gyro A dies the 3-gyro solution shows c + p A3^-1 n3."""
+    once gyro A dies the 3-gyro solution shows c + p A3^-1 n3 (no scale factors here: see below)."""
     mis = ((480, -272), (438, 308), (839, 266), (839, -302))
     axes = misaligned_axes(mis)
     c, p_amp = np.array([0.2, -0.1, 0.05]), 0.3
     n = np.linalg.svd(axes.T)[2][-1]
     b = axes @ c + p_amp * n
-    text = BASE + f"bias_deg_h = {[float(x) for x in b]}\n[[gyros.failures]]\ngyro = 'A'\nat_s = 1.5\nmode = 'dead'\n"
+    text = BASE + f"bias_deg_h = {[float(x) for x in b]}\nscale_factor_ppm = [0.0, 0.0, 0.0, 0.0]\n" \
+        "asym_scale_factor_ppm = [0.0, 0.0, 0.0, 0.0]\n" + "[[gyros.failures]]\ngyro = 'A'\nat_s = 1.5\nmode = 'dead'\n"
     frames = list(Scenario(parse_profile(text)).major_frames(3))
     assert np.allclose(frames[0].truth.bias_body_deg_h, c, atol=1e-9)
     expected = c + p_amp * np.linalg.solve(axes[1:], n[1:])
     assert np.allclose(frames[2].truth.bias_body_deg_h, expected, atol=1e-9)
     nominal = np.linalg.lstsq(misaligned_axes(np.zeros((4, 2))), b, rcond=None)[0]
     assert np.abs(nominal - c).max() > 1e-4         # nominal axes would be the wrong truth
+
+
+def test_body_bias_truth_is_what_the_calibrated_gyro_path_measures():
+    """Noise-free gyros with a 2 % scale factor and 1 deg/h biases, read through the FSW's own
+    calibration and least squares: their mean body rate minus the true rate is the truth bias
+    (the biases divided by the scale factors; undivided would be 0.01 deg/h off)."""
+    text = ('[run]\nname = "b"\nduration_s = 200.0\n[gyros]\narw_deg_rt_h = 0.0\nbrw_deg_h_rt_h = 0.0\n'
+            'bias_deg_h = [1.0, -1.0, 1.0, 1.0]\nscale_factor_ppm = [20000.0, 0.0, 10000.0, 0.0]\n'
+            'asym_scale_factor_ppm = [0.0, 5000.0, 0.0, 0.0]\n')
+    sc = Scenario(parse_profile(text))
+    g = sc.profile.gyros
+    cal = GyroCalibration.from_flight_params(np.ravel(g.misalignment_arcsec), g.scale_factor_ppm,
+                                             g.asym_scale_factor_ppm)
+    unwrapper, angles, sampled, truth = ImuUnwrapper(), [], {}, None
+    for frame in sc.major_frames(200):
+        truth = frame.truth
+        sampled.update(zip(truth.msg_index.tolist(), truth.msg_sample_met))
+        read = dict(zip(truth.pull_seq.tolist(), truth.pull_index.tolist()))
+        angles += [(read[e.message.pull_seq], unwrapper.observe(e.message, e.message.imu_message).gyro_angle)
+                   for e in frame.events if isinstance(e.message, ImuPull)]
+    (first, a0), (last, a1) = angles[0], angles[-1]
+    measured = body_increments(a1 - a0, np.ones(4, bool), cal)[0] / (sampled[last] - sampled[first])
+    bias = (measured - np.radians(sc.profile.motion.segments[0].rate_deg_s)) * 180 / np.pi * 3600
+    assert np.allclose(bias, truth.bias_body_deg_h, atol=2e-3)
+    unscaled = body_bias_deg_h(truth.gyro_bias_deg_h, true_gyro_axes(sc.profile), np.ones(4, bool))
+    assert np.abs(unscaled - truth.bias_body_deg_h).max() > 5e-3
 
 
 def test_relative_misalignment_closed_forms():
@@ -90,14 +122,38 @@ def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> li
 def test_ensemble_nees_inside_for_consistent_runs_and_outside_for_overconfident(tmp_path):
     good = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 1.0))
     nees = good.consistency["nees"]
-    assert nees["samples"] == 3 * 400 and nees["mean_in_effective_bounds"] == 1 and nees["mean_in_bounds"] == 1
+    assert nees["samples"] == 3 * 400 and nees["mean_in_run_bounds"] == 1 and nees["mean_in_bounds"] == 1
+    assert nees["runs"] == 3 and (nees["run_bound_low"], nees["run_bound_high"]) == pytest.approx(
+        (chi2.ppf(0.025, 18) / 3, chi2.ppf(0.975, 18) / 3))
     assert nees["per_second_fraction_in_bounds"] > 0.9
     assert good.consistency["nis"]["mean_in_bounds"] == 1
     bad = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 2.0))
     assert bad.consistency["nees"]["mean"] == pytest.approx(24.0, rel=0.1)
-    assert bad.consistency["nees"]["mean_in_effective_bounds"] == 0
+    assert bad.consistency["nees"]["mean_in_run_bounds"] == 0
     assert bad.consistency["nees"]["per_second_fraction_in_bounds"] < 0.2
     assert bad.criteria[0]["passed_runs"] < 3 and bad.exit_code == 1
+
+
+def test_run_interval_holds_for_errors_correlated_beyond_the_window():
+    """A consistent filter whose errors decorrelate over 3000 s (a bias error), scored over 600 s
+    in 20 runs: the runs-as-samples interval covers the ensemble mean NEES about 95 % of the time;
+    the effective-sample one (autocorrelation estimated inside each window) is far too narrow."""
+    rng = np.random.default_rng(5)
+    ensembles, runs, seconds, dof, tau = 300, 20, 600, 6, 3000.0
+    phi = np.exp(-1.0 / tau)
+    z = rng.standard_normal((ensembles, runs, dof))
+    nees = np.empty((ensembles, runs, seconds))
+    for k in range(seconds):             # stationary AR(1), unit variance per component
+        z = phi * z + np.sqrt(1 - phi ** 2) * rng.standard_normal(z.shape) if k else z
+        nees[:, :, k] = np.sum(z ** 2, axis=2)
+    low, high = chi2_mean_interval(dof, runs)
+    means = nees.mean(axis=(1, 2))
+    run_coverage = np.mean((means >= low) & (means <= high))
+    n_eff = np.array([[seconds / autocorrelation_time(nees[e, r]) for r in range(runs)] for e in range(40)])
+    eff = [chi2_mean_interval(dof, n) for n in n_eff.sum(axis=1)]
+    eff_coverage = np.mean([lo <= m <= hi for (lo, hi), m in zip(eff, means[:40])])
+    assert run_coverage >= 0.93
+    assert eff_coverage < 0.8
 
 
 def test_final_error_spread_against_sigma(tmp_path):

@@ -4,7 +4,7 @@ Each seed is its own `hil run` OS process (python -m harness.cli run ... --seed 
 DIR/seed_<n>), so a crash stays in its run and, on CAN over udp_multicast, each run re-executes
 itself into a private network namespace of its own. The devices of each seed are drawn from the
 profile's [dispersions] (harness.dispersions) by the run itself. Writes DIR/ensemble.json,
-ensemble.html, junit.xml; exit 0 all runs passed, 1 some failed, 2 bad input, 3 a run broke.
+ensemble.html, junit.xml and profile.toml (the copy every run read); exit 0 all runs passed, 1 some failed, 2 bad input, 3 a run broke.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -101,7 +101,9 @@ def run_all(o: MonteCarloOptions) -> list[RunOutcome]:
 def montecarlo(profile: Profile, o: MonteCarloOptions) -> tuple[Ensemble, dict[str, Path]]:
     out = Path(o.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    outcomes = run_all(o)
+    snapshot = out / "profile.toml"      # every run reads this copy: editing the original mid-run is harmless
+    snapshot.write_bytes(Path(o.profile_path).read_bytes())
+    outcomes = run_all(replace(o, profile_path=snapshot))
     ensemble = aggregate(profile.run.name, [c.label for c in profile.criteria], o.fsw_cmd or o.fsw, o.link,
                          outcomes)
     return ensemble, write_ensemble(ensemble, outcomes, out)

@@ -38,3 +38,20 @@ def test_tracker_outage_longer_than_50_s_resets_once_and_recovers(tmp_path):
     code, m = run_profile("tracker_outage", tmp_path)
     assert code == 0 and m["attitude_resets"] == 1
     assert m["attitude_error_max_arcsec"] < 60.0 and m["tracker_only_seconds"] == 0
+
+
+@pytest.mark.slow
+def test_monte_carlo_ensemble_nees_inside_its_interval_for_build49(tmp_path):
+    """CI-sized version of the 20-seed EA-spin ensemble (profiles/ea_spin_monte_carlo.toml, 1 h per
+    seed): 6 seeds of 600 s, scored after 200 s, through `hil montecarlo`."""
+    text = (ROOT / "profiles" / "ea_spin_monte_carlo.toml").read_text()
+    short = tmp_path / "ea_spin_mc_short.toml"
+    short.write_text(text.replace("duration_s = 3600.0", "duration_s = 600.0").replace("warmup_s = 3000.0",
+                                                                                         "warmup_s = 200.0"))
+    out = tmp_path / "mc"
+    subprocess.run([sys.executable, "-m", "harness.cli", "montecarlo", str(short), "--fsw", "build49", "--seeds", "6",
+                    "--jobs", "2", "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True, timeout=900)
+    nees = json.loads((out / "ensemble.json").read_text())["consistency"]["nees"]
+    assert nees["runs"] == 6 and nees["samples"] >= 6 * 390
+    assert nees["run_bound_low"] < nees["mean"] < nees["run_bound_high"], nees["run_means"]
+    assert nees["per_second_fraction_in_bounds"] > 0.5

@@ -185,6 +185,7 @@ def test_hil_montecarlo_three_seeds_end_to_end(tmp_path, capsys):
                  "--jobs", "2", "--out", str(out), "--no-progress"])
     ensemble = json.loads((out / "ensemble.json").read_text())
     assert [r["seed"] for r in ensemble["runs"]] == [5, 6, 7]
+    assert (out / "profile.toml").read_text() == SHORT        # the copy every run read
     assert all((out / f"seed_{s}" / "summary.json").exists() for s in (5, 6, 7))
     seeds = {json.loads((out / f"seed_{s}" / "summary.json").read_text())["seed"] for s in (5, 6, 7)}
     assert seeds == {5, 6, 7}

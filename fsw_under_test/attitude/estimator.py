@@ -15,7 +15,8 @@ the filter's own attitude covariance is small (the paper's Fig 15 toggling 6/7).
 data are lost (fewer than min_imu_intervals good intervals) the filter is not run: tracker-only
 mode takes the attitude from the latest valid tracker and the rate from its quaternion sequence;
 when the gyros come back the filter restarts from that attitude (bias kept, next measurement forced).
-The estimate is published at the end of the major frame (MET second + 1).
+The estimate is published at the end of the major frame (MET second + 1), predicted there from
+the filter state, which itself stays at the last IMU sample (see _published).
 """
 from __future__ import annotations
 

@@ -6,7 +6,9 @@ chi2.ppf([0.025, 0.975], d N) / N (Bar-Shalom, Li, Kirubarajan, ch. 5.4). That h
 runs), but NEES samples of ONE run are correlated in time (a bias error lasts hours), which makes
 that interval far too narrow. The "effective" interval uses N_eff = N / tau instead, tau being the
 integrated autocorrelation time of the series (Geyer's initial positive sequence estimator): an
-approximation, but one a consistent filter passes.
+approximation that holds only when the errors decorrelate well inside the window (attitude, not a
+bias error that lasts hours: tests/test_montecarlo.py measures 50 % coverage then). An ensemble
+of independent runs needs no such estimate (harness.ensemble).
 """
 from __future__ import annotations
 

@@ -5,7 +5,8 @@ last second with a value) and misalignment (the final estimate). Errors are magn
 named *_slope_* (signed, deg/h per hour of a straight-line fit). Axes x, y, z are body axes
 (misalignment: AST2 axes). NEES / NIS means come with their 95 % chi-square interval for N
 independent samples (*_bound_low/_high, *_in_bounds = 1/0) and the autocorrelation-aware one
-(*_effective_*; see harness.consistency: the honest test for one run's NEES).
+(*_effective_*; see harness.consistency): fair for errors that decorrelate well inside the window
+(attitude, NIS), too narrow for a bias error that outlasts it - a Monte Carlo judges that.
 
   attitude_samples, attitude_error_rms_arcsec_{x,y,z}, attitude_error_max_arcsec_{x,y,z},
   attitude_error_rms_arcsec (norm), attitude_error_max_arcsec (norm), attitude_within_3sigma_fraction,

@@ -73,6 +73,11 @@ class GyroModel:
         # per failure: the last count before it (what a dead/stuck gyro reads while failed)
         self._frozen = [float(self.counter_start[f.gyro]) for f in self.failures]
 
+    def output_scale(self, body_rate: np.ndarray) -> np.ndarray:
+        """(4,) each gyro's scale at a body rate, 1 + sf + asf sign(a'.w): what the sensed angle
+        (bias included, once calibrated) is divided by."""
+        return 1.0 + self.sf + self.asf * np.sign(self.axes @ np.asarray(body_rate, float))
+
     def _deterministic(self, t: np.ndarray) -> np.ndarray:
         signed = self.motion.axis_angle(t, self.axes)
         absolute = self.motion.axis_angle(t, self.axes, absolute=True)

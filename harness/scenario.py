@@ -203,14 +203,12 @@ class _Run:
             att_met=att_met, att_q=np.where(att_q[:, 3:] < 0, -att_q, att_q),
             att_rate=self.motion.body_rate(att_met),
             gyro_bias_deg_h=buf.bias[last],
-            bias_body_deg_h=body_bias_deg_h(buf.bias[last], self.imu.gyros.axes, self._working(buf.sample[last]),
-                                            self._gyro_scale(buf.sample[last])),
+            bias_body_deg_h=self._body_bias(buf.bias[last], buf.sample[last]),
             ast2_rel_misalignment_arcsec=self.rel_misalignment.copy())
 
-    def _gyro_scale(self, met: float) -> np.ndarray:
-        """Each gyro's true output scale at met, 1 + sf + asf sign(axis . rate)."""
+    def _body_bias(self, gyro_bias_deg_h: np.ndarray, met: float) -> np.ndarray:
         g = self.imu.gyros
-        return 1.0 + g.sf + g.asf * np.sign(g.axes @ self.motion.body_rate(met)[0])
+        return body_bias_deg_h(gyro_bias_deg_h, g.axes, self._working(met), g.output_scale(self.motion.body_rate(met)[0]))
 
     def _working(self, met: float) -> np.ndarray:
         """Gyros whose output follows the rate at met (dead or stuck ones do not until their failure ends)."""

@@ -48,6 +48,7 @@ def test_monte_carlo_ensemble_nees_inside_its_interval_for_build49(tmp_path):
     short = tmp_path / "ea_spin_mc_short.toml"
     short.write_text(text.replace("duration_s = 3600.0", "duration_s = 600.0").replace("warmup_s = 3000.0",
                                                                                          "warmup_s = 200.0"))
+    assert "duration_s = 600.0" in short.read_text() and "warmup_s = 200.0" in short.read_text()
     out = tmp_path / "mc"
     subprocess.run([sys.executable, "-m", "harness.cli", "montecarlo", str(short), "--fsw", "build49", "--seeds", "6",
                     "--jobs", "2", "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True, timeout=900)

@@ -20,6 +20,8 @@ the filter state, which itself stays at the last IMU sample (see _published).
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -172,8 +174,7 @@ class AttitudeEstimator:
         itself stays at the last sample: committing the extrapolation would lock one interval's
         gyro quantisation and noise, scaled up, into the attitude every second (a random walk
         several times the gyro's own ARW), since the next second starts from the frame boundary."""
-        f = self.filter
-        copy = Mekf(f.q, f.bias.copy(), f.P.copy(), f.met, f.noise)
+        copy = replace(self.filter, bias=self.filter.bias.copy(), P=self.filter.P.copy())
         self._propagate(iv, end, copy)
         return copy
 
@@ -191,7 +192,7 @@ class AttitudeEstimator:
         if self.coast is not None:
             q, rate = self.coast.q, self.coast.rate
             cov[:3] = self.coast.att_var
-        elif f is not None and f.met >= end - 1e-9:
+        elif f is not None:                      # the published copy, at the end of the frame
             q, rate = f.q, iv.rates()[iv.good][-1] - f.bias
         else:
             q, rate = None, NAN3

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Sequence
 
-from cobs import cobs
+from cobs.cobs import DecodeError, decode as cobs_decode, encode as cobs_encode
 
-from .messages import ALL_MESSAGES, CorruptMessage, Message, crc16, message_types_by_id
+from .messages import Message, crc16, message_types_by_id
 
 CANFD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 CAN_SEGMENT_PAYLOAD = 7            # classic CAN: 1 header byte + 7 data bytes per frame
@@ -46,33 +47,43 @@ class Decoder(ABC):
         self.corrupted = 0          # frames/transfers that failed a check
         self.discarded_bytes = 0    # serial bytes skipped while resynchronising
         self._types = message_types_by_id()
+        self._sizes = {can_id: cls.size() for can_id, cls in self._types.items()}
 
     def feed(self, frame: Frame) -> list[Message]:
         return [message for _, message in self.feed_tagged(frame)]
 
-    @abstractmethod
     def feed_tagged(self, frame: Frame) -> list[tuple[int, Message]]:
-        """Like feed, with the CAN id each message came on (tells AST1 from AST2)."""
+        """Message objects, with the CAN id each came on (tells AST1 from AST2)."""
+        ids = [-1 if frame.arbitration_id is None else frame.arbitration_id]
+        return [(can_id, self._types[can_id].decode(data)) for can_id, data in self.feed_many(ids, [frame.data])]
 
-    def _decode(self, can_id: int, data: bytes) -> Message | None:
-        """The message of this id in data[:size], or None (counted) if anything fails."""
-        cls = self._types.get(can_id)
-        if cls is None or len(data) < cls.size():
+    @abstractmethod
+    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+        """(CAN id, encoded message) of every message completed by these frames, in order: each
+        has passed every check of the framing and its own CRC (icd.bulk decodes them in bulk)."""
+
+    def _checked(self, can_id: int, data: bytes) -> bytes | None:
+        """The message of this id in data[:size] if its length and CRC check, else None (counted)."""
+        size = self._sizes.get(can_id)
+        if size is None or len(data) < size or crc16(data[:size - 2]) != int.from_bytes(data[size - 2:size], "little"):
             self.corrupted += 1
             return None
-        try:
-            return cls.decode(data[:cls.size()])
-        except CorruptMessage:
-            self.corrupted += 1
-            return None
+        return data[:size]
 
 
 class Framing(ABC):
     kind: str
+    is_fd: bool = False
 
-    @abstractmethod
     def encode(self, msg: Message, can_id: int | None = None) -> list[Frame]:
         """Frames for msg on can_id (default msg.CAN_ID; pass TRACKER_CAN_IDS[...] for AST2)."""
+        ids, datas, _ = self.encode_many([msg.CAN_ID if can_id is None else can_id], [msg.encode()])
+        return [Frame(None if i < 0 else i, d, self.is_fd) for i, d in zip(ids, datas)]
+
+    @abstractmethod
+    def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        """(frame ids, frame bytes, frames per message) of encoded messages, in order. Serial frames
+        have id -1; a classic-CAN message takes several frames, every other framing one."""
 
     @abstractmethod
     def decoder(self) -> Decoder: ...
@@ -83,10 +94,12 @@ class Framing(ABC):
 class SerialFraming(Framing):
     kind = "serial"
 
-    def encode(self, msg: Message, can_id: int | None = None) -> list[Frame]:
-        body = (msg.CAN_ID if can_id is None else can_id).to_bytes(_ID_BYTES, "little") + msg.encode()
-        body += crc16(body).to_bytes(_LINK_CRC_BYTES, "little")
-        return [Frame(None, cobs.encode(body) + SERIAL_DELIMITER)]
+    def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        frames = []
+        for can_id, message in zip(can_ids, messages):
+            body = can_id.to_bytes(_ID_BYTES, "little") + message
+            frames.append(cobs_encode(body + crc16(body).to_bytes(_LINK_CRC_BYTES, "little")) + SERIAL_DELIMITER)
+        return [-1] * len(frames), frames, [1] * len(frames)
 
     def decoder(self) -> SerialDecoder:
         return SerialDecoder()
@@ -99,18 +112,19 @@ class SerialDecoder(Decoder):
 
     def __init__(self) -> None:
         super().__init__()
-        sizes = {cls.size() for cls in ALL_MESSAGES}
-        self._encoded_lengths = sorted((s + _ID_BYTES + _LINK_CRC_BYTES + 1 for s in sizes), reverse=True)
-        self._buffer = bytearray()
+        self._encoded_lengths = sorted({s + _ID_BYTES + _LINK_CRC_BYTES + 1 for s in self._sizes.values()},
+                                       reverse=True)
+        self._buffer = b""
 
-    def feed_tagged(self, frame: Frame) -> list[tuple[int, Message]]:
-        self._buffer += frame.data
-        *chunks, rest = bytes(self._buffer).split(SERIAL_DELIMITER)
-        self._buffer = bytearray(self._trim(rest))
+    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+        *chunks, rest = (self._buffer + b"".join(datas)).split(SERIAL_DELIMITER)
+        self._buffer = self._trim(rest)
         out = []
         for chunk in chunks:
             if chunk:
-                out.extend(self._chunk(chunk))
+                found = self._try(chunk) or self._search(chunk)
+                if found is not None:
+                    out.append(found)
         return out
 
     def _trim(self, rest: bytes) -> bytes:
@@ -121,56 +135,53 @@ class SerialDecoder(Decoder):
             return rest[-keep:]
         return rest
 
-    def _chunk(self, chunk: bytes) -> list[tuple[int, Message]]:
-        found = self._try(chunk)
-        if found is not None:
-            return [found]
+    def _search(self, chunk: bytes) -> tuple[int, bytes] | None:
         for length in self._encoded_lengths:
             if length < len(chunk):
                 found = self._try(chunk[-length:])
                 if found is not None:
                     self.discarded_bytes += len(chunk) - length
-                    return [found]
+                    return found
         self.corrupted += 1
-        return []
+        return None
 
-    def _try(self, encoded: bytes) -> tuple[int, Message] | None:
+    def _try(self, encoded: bytes) -> tuple[int, bytes] | None:
         """Silent attempt (the caller counts): bad COBS, link CRC, unknown id, length, CRC -> None."""
         try:
-            raw = cobs.decode(encoded)
-        except cobs.DecodeError:
+            raw = cobs_decode(encoded)
+        except DecodeError:
             return None
-        body, link_crc = raw[:-_LINK_CRC_BYTES], raw[-_LINK_CRC_BYTES:]
-        if len(raw) <= _ID_BYTES + _LINK_CRC_BYTES or crc16(body) != int.from_bytes(link_crc, "little"):
+        n = len(raw) - _LINK_CRC_BYTES
+        if n <= _ID_BYTES or crc16(raw[:n]) != int.from_bytes(raw[n:], "little"):
             return None
-        can_id = int.from_bytes(body[:_ID_BYTES], "little")
-        cls = self._types.get(can_id)
-        if cls is None or len(body) != _ID_BYTES + cls.size():
+        can_id = raw[0] | raw[1] << 8
+        if self._sizes.get(can_id) != n - _ID_BYTES or crc16(raw[_ID_BYTES:n - 2]) != raw[n - 2] | raw[n - 1] << 8:
             return None
-        try:
-            return can_id, cls.decode(body[_ID_BYTES:])
-        except CorruptMessage:
-            return None
+        return can_id, raw[_ID_BYTES:n]
 
 
 # --- CAN FD: one message per frame, zero padded -------------------------------------------
 
 class CanFdFraming(Framing):
     kind = "canfd"
+    is_fd = True
 
-    def encode(self, msg: Message, can_id: int | None = None) -> list[Frame]:
-        data = msg.encode()
-        padded = data + bytes(canfd_length(len(data)) - len(data))
-        return [Frame(msg.CAN_ID if can_id is None else can_id, padded, True)]
+    def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        frames = [m + bytes(canfd_length(len(m)) - len(m)) for m in messages]
+        return list(can_ids), frames, [1] * len(frames)
 
     def decoder(self) -> CanFdDecoder:
         return CanFdDecoder()
 
 
 class CanFdDecoder(Decoder):
-    def feed_tagged(self, frame: Frame) -> list[tuple[int, Message]]:
-        message = self._decode(frame.arbitration_id, frame.data)
-        return [] if message is None else [(frame.arbitration_id, message)]
+    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+        out = []
+        for can_id, data in zip(can_ids, datas):
+            message = self._checked(can_id, data)
+            if message is not None:
+                out.append((can_id, message))
+        return out
 
 
 # --- classic CAN: 7-byte segments behind a (counter << 4 | index) header ------------------
@@ -181,14 +192,17 @@ class ClassicCanFraming(Framing):
     def __init__(self) -> None:
         self._counters: dict[int, int] = {}   # per CAN id transfer counter, mod 16
 
-    def encode(self, msg: Message, can_id: int | None = None) -> list[Frame]:
-        can_id = msg.CAN_ID if can_id is None else can_id
-        counter = self._counters.get(can_id, 0)
-        self._counters[can_id] = (counter + 1) % 16
-        data = msg.encode()
-        data += bytes(can_segments(len(data)) * CAN_SEGMENT_PAYLOAD - len(data))
-        return [Frame(can_id, bytes([counter << 4 | i]) + data[i * 7:(i + 1) * 7])
-                for i in range(len(data) // CAN_SEGMENT_PAYLOAD)]
+    def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        ids, frames, counts = [], [], []
+        for can_id, data in zip(can_ids, messages):
+            counter = self._counters.get(can_id, 0)
+            self._counters[can_id] = (counter + 1) % 16
+            data += bytes(can_segments(len(data)) * CAN_SEGMENT_PAYLOAD - len(data))
+            n = len(data) // CAN_SEGMENT_PAYLOAD
+            frames += [bytes([counter << 4 | i]) + data[i * 7:(i + 1) * 7] for i in range(n)]
+            ids += [can_id] * n
+            counts.append(n)
+        return ids, frames, counts
 
     def decoder(self) -> ClassicCanDecoder:
         return ClassicCanDecoder()
@@ -212,21 +226,25 @@ class ClassicCanDecoder(Decoder):
         self._transfers: dict[int, _Transfer] = {}
         self._orphans: dict[int, int] = {}       # per id: counter of a transfer seen without its start
 
-    def feed_tagged(self, frame: Frame) -> list[tuple[int, Message]]:
-        cls = self._types.get(frame.arbitration_id)
-        if cls is None or len(frame.data) != 8:
-            self.corrupted += 1
-            return []
-        transfer = self._step(frame.arbitration_id, frame.data[0] >> 4, frame.data[0] & 0x0F)
-        if transfer is None:
-            return []
-        transfer.data += frame.data[1:]
-        transfer.next_index += 1
-        if transfer.next_index < can_segments(cls.size()):
-            return []
-        transfer.state = "done"
-        message = self._decode(frame.arbitration_id, bytes(transfer.data))
-        return [] if message is None else [(frame.arbitration_id, message)]
+    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+        out = []
+        for can_id, data in zip(can_ids, datas):
+            size = self._sizes.get(can_id)
+            if size is None or len(data) != 8:
+                self.corrupted += 1
+                continue
+            transfer = self._step(can_id, data[0] >> 4, data[0] & 0x0F)
+            if transfer is None:
+                continue
+            transfer.data += data[1:]
+            transfer.next_index += 1
+            if transfer.next_index < can_segments(size):
+                continue
+            transfer.state = "done"
+            message = self._checked(can_id, bytes(transfer.data))
+            if message is not None:
+                out.append((can_id, message))
+        return out
 
     def _step(self, can_id: int, counter: int, index: int) -> _Transfer | None:
         """The open transfer this segment extends, or None if it breaks, repeats or strays."""

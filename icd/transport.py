@@ -16,7 +16,7 @@ import termios
 import time
 import tty
 from abc import ABC, abstractmethod
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 
 import can
 import serial
@@ -33,12 +33,30 @@ class LinkConfigError(ValueError):
 
 
 class Transport(ABC):
-    @abstractmethod
-    def send(self, frames: list[Frame]) -> None: ...
+    """Frames in and out. The *_many calls move a batch in one go (one write on serial); frames
+    are (CAN id, bytes) pairs in parallel lists, the id -1 on serial."""
 
-    @abstractmethod
+    def send(self, frames: list[Frame]) -> None:
+        self.send_many([-1 if f.arbitration_id is None else f.arbitration_id for f in frames],
+                       [f.data for f in frames], any(f.is_fd for f in frames))
+
     def recv(self, timeout: float) -> list[Frame]:
         """Wait up to timeout for the first frame, then return everything already available."""
+        ids, datas = self.recv_many(timeout)
+        return [Frame(None if i < 0 else i, d, self.is_fd) for i, d in zip(ids, datas)]
+
+    is_fd = False
+
+    @abstractmethod
+    def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None: ...
+
+    @abstractmethod
+    def recv_many(self, timeout: float) -> tuple[list[int], list[bytes]]: ...
+
+    @property
+    def pending(self) -> int:
+        """Bytes or frames accepted by send_many and not yet handed to the OS (non-blocking sends)."""
+        return 0
 
     @abstractmethod
     def close(self) -> None: ...
@@ -119,9 +137,13 @@ def _disable_nagle(fd: int) -> None:
 
 class SerialTransport(Transport):
     """A byte stream: any pyserial port (device, `socket://`, `loop://`) or a PtyPort.
-    Sends each frame's bytes; receives whatever bytes arrived as one Frame(None, chunk)."""
+    Sends each batch's bytes in one write; receives whatever bytes arrived as one chunk.
 
-    def __init__(self, port):
+    nonblocking=True (the harness): send_many never blocks; what the OS does not take yet waits in
+    `pending` and goes out during later send_many/recv_many calls, which also read. A peer that
+    blocks writing to us while we block writing to it cannot then deadlock the link."""
+
+    def __init__(self, port, nonblocking: bool = False):
         self.port = port
         try:
             self._fd: int | None = port.fileno()
@@ -130,18 +152,54 @@ class SerialTransport(Transport):
         if self._fd is not None:
             port.timeout = 0      # select() does the waiting; reads never block
             _disable_nagle(self._fd)
+        self._nonblocking = nonblocking and self._fd is not None
+        if self._nonblocking:
+            os.set_blocking(self._fd, False)
+        self._out = bytearray()
 
-    def send(self, frames: list[Frame]) -> None:
-        self.port.write(b"".join(f.data for f in frames))
+    @property
+    def pending(self) -> int:
+        return len(self._out)
 
-    def recv(self, timeout: float) -> list[Frame]:
-        if self._fd is not None:
-            if not select.select([self._fd], [], [], max(timeout, 0.0))[0]:
-                return []
-            data = self.port.read(READ_BLOCK)
-        else:
+    def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None:
+        data = b"".join(datas)
+        if not self._nonblocking:
+            self.port.write(data)
+            return
+        self._out += data
+        self._write_some()
+
+    def _write_some(self) -> None:
+        while self._out:
+            try:
+                written = os.write(self._fd, self._out)
+            except BlockingIOError:
+                return
+            del self._out[:written]
+
+    def recv_many(self, timeout: float) -> tuple[list[int], list[bytes]]:
+        if self._fd is None:
             data = self._read_without_fd(timeout)
-        return [Frame(None, data)] if data else []
+            return ([-1], [data]) if data else ([], [])
+        deadline = time.monotonic() + max(timeout, 0.0)
+        while True:
+            writable = [self._fd] if self._out else []
+            readable, can_write, _ = select.select([self._fd], writable, [], max(0.0, deadline - time.monotonic()))
+            if can_write:
+                self._write_some()
+            if readable:
+                data = self._read()
+                return ([-1], [data]) if data else ([], [])
+            if time.monotonic() >= deadline:
+                return [], []
+
+    def _read(self) -> bytes:
+        try:
+            return os.read(self._fd, READ_BLOCK) if self._nonblocking else self.port.read(READ_BLOCK)
+        except BlockingIOError:
+            return b""
+        except OSError:           # EIO: nobody holds the pty slave open any more
+            return b""
 
     def _read_without_fd(self, timeout: float) -> bytes:
         self.port.timeout = timeout
@@ -188,38 +246,44 @@ class CanTransport(Transport):
         if max_rate is None and type(bus).__name__ == "UdpMulticastBus":
             max_rate = UDP_MULTICAST_MAX_RATE
         self._pace = _TokenBucket(max_rate, burst) if max_rate else None
-        self._pending: list[Frame] = []
+        self._ids: list[int] = []
+        self._datas: list[bytes] = []
 
-    def send(self, frames: list[Frame]) -> None:
-        for f in frames:
+    @property
+    def is_fd(self) -> bool:
+        return self.bus.protocol == can.CanProtocol.CAN_FD
+
+    def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None:
+        send, message = self.bus.send, can.Message
+        for can_id, data in zip(can_ids, datas):
             if self._pace is not None:
                 self._receive_for(self._pace.take())
-            self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False,
-                                      is_fd=f.is_fd, bitrate_switch=f.is_fd))
+            send(message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=is_fd,
+                         bitrate_switch=is_fd, check=False))
 
     def _receive_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while (left := deadline - time.monotonic()) > 0:
-            self._pending += self._drain(self.bus.recv(left))
+            self._drain(self.bus.recv(left))
 
-    def recv(self, timeout: float) -> list[Frame]:
+    def recv_many(self, timeout: float) -> tuple[list[int], list[bytes]]:
         deadline = time.monotonic() + max(timeout, 0.0)
-        while not self._pending:       # filtered-out frames do not end the wait
-            self._pending = self._drain(self.bus.recv(max(0.0, deadline - time.monotonic())))
+        while not self._ids:       # filtered-out frames do not end the wait
+            self._drain(self.bus.recv(max(0.0, deadline - time.monotonic())))
             if time.monotonic() >= deadline:
                 break
-        out, self._pending = self._pending + self._drain(self.bus.recv(0.0)), []
+        self._drain(self.bus.recv(0.0))
+        out, self._ids, self._datas = (self._ids, self._datas), [], []
         return out
 
-    def _drain(self, msg: can.Message | None) -> list[Frame]:
-        """msg and everything already queued behind it, as Frames, filtered."""
-        out: list[Frame] = []
+    def _drain(self, msg: can.Message | None) -> None:
+        """msg and everything already queued behind it, filtered, into the receive lists."""
+        recv, keep = self.bus.recv, self.receive_ids
         while msg is not None:
-            if not (msg.is_error_frame or msg.is_remote_frame) and (
-                    self.receive_ids is None or msg.arbitration_id in self.receive_ids):
-                out.append(Frame(msg.arbitration_id, bytes(msg.data), msg.is_fd))
-            msg = self.bus.recv(0.0)
-        return out
+            if not (msg.is_error_frame or msg.is_remote_frame) and (keep is None or msg.arbitration_id in keep):
+                self._ids.append(msg.arbitration_id)
+                self._datas.append(bytes(msg.data))
+            msg = recv(0.0)
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -249,18 +313,30 @@ class Endpoint:
         self.transport.send(frames)
         return frames
 
+    def send_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        """Send encoded messages in one batch; returns the framing's (ids, frames, frames per message)."""
+        framed = self.framing.encode_many(can_ids, messages)
+        self.transport.send_many(framed[0], framed[1], self.framing.is_fd)
+        return framed
+
     def send_frames(self, frames: list[Frame]) -> None:
         self.transport.send(frames)
+
+    def recv_many(self, timeout: float) -> list[tuple[int, bytes]]:
+        """(CAN id, encoded message) of every checked message received within timeout."""
+        ids, datas = self.transport.recv_many(timeout)
+        return self.decoder.feed_many(ids, datas) if datas else []
 
     def recv_with_frames(self, timeout: float) -> list[tuple[Frame, list[Message]]]:
         return [(f, self.decoder.feed(f)) for f in self.transport.recv(timeout)]
 
     def recv(self, timeout: float) -> list[Message]:
-        return [m for _, messages in self.recv_with_frames(timeout) for m in messages]
+        return [m for _, m in self.recv_tagged(timeout)]
 
     def recv_tagged(self, timeout: float) -> list[tuple[int, Message]]:
         """Messages with the CAN id they came on (AST1 vs AST2 trackers)."""
-        return [tm for f in self.transport.recv(timeout) for tm in self.decoder.feed_tagged(f)]
+        types = self.decoder._types
+        return [(can_id, types[can_id].decode(data)) for can_id, data in self.recv_many(timeout)]
 
     @property
     def corrupted(self) -> int:

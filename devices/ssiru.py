@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from icd.bulk import from_record
 from icd.messages import (ACCEL_VALID_BITS, GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S,
                           MODE_BIT_OK, MODE_PPSM_B, TIME_TAG_MODULUS, ImuMessage)
 
@@ -34,7 +35,7 @@ class ImuBatch:
     mode: np.ndarray
     seq: np.ndarray
     bias_deg_h: np.ndarray   # (n, 4) true gyro bias at sampling
-    data: list[bytes]        # encoded ImuMessage per row
+    records: np.ndarray      # ImuMessage records (icd.bulk) as the S-SIRU puts them, CRCs set
 
     @property
     def time_tag(self) -> np.ndarray:
@@ -45,7 +46,7 @@ class ImuBatch:
         return self.count / IMU_COUNTS_PER_S
 
     def message(self, row: int) -> ImuMessage:
-        return ImuMessage.decode(self.data[row])
+        return from_record(ImuMessage, self.records[row])
 
 
 def imu_clock_from_profile(section, start_met: float) -> ImuClock:
@@ -93,7 +94,7 @@ class Ssiru:
         status, mode = self._status(gyro.valid)
         imu_count = self.section.initial_count + IMU_COUNTS_PER_MESSAGE * index
         seq = np.mod(index, 256).astype(np.uint8)
-        data = encode_imu(seq, status, mode, np.mod(imu_count, TIME_TAG_MODULUS), gyro.counts, accel)
+        records = encode_imu(seq, status, mode, np.mod(imu_count, TIME_TAG_MODULUS), gyro.counts, accel)
         self.next_index = first + count
         return ImuBatch(index, imu_count, sample, put, gyro.counts, accel, status, mode, seq,
-                        gyro.bias_deg_h, data)
+                        gyro.bias_deg_h, records)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from icd.geometry import TRACKER_ALIGNMENTS
+from icd.bulk import crc_fill, empty, from_record
 from icd.messages import QUATERNION_LSB, TRACKER_VALID, TrackerMessage
 from scipy.spatial.transform import Rotation
 
@@ -30,10 +31,15 @@ class TrackerBatch:
     valid: np.ndarray        # (n,) bool
     seq: np.ndarray
 
+    def records(self) -> np.ndarray:
+        """TrackerMessage records (icd.bulk) of the batch, CRCs set."""
+        out = empty(TrackerMessage, len(self.seq))
+        out["seq"], out["status"] = self.seq, np.where(self.valid, TRACKER_VALID, 0)
+        out["tag_met"], out["q"], out["cov"] = self.tag_met, self.q, self.cov
+        return crc_fill(out)
+
     def message(self, row: int) -> TrackerMessage:
-        return TrackerMessage(int(self.seq[row]), TRACKER_VALID if self.valid[row] else 0,
-                              float(self.tag_met[row]), tuple(int(x) for x in self.q[row]),
-                              tuple(int(x) for x in self.cov[row]))
+        return from_record(TrackerMessage, self.records()[row])
 
 
 def encode_quaternion(rot: Rotation) -> np.ndarray:

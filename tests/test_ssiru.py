@@ -165,8 +165,8 @@ def test_encoding_matches_the_icd_and_status_bits():
     for row in (0, 1, 150, 299):
         ref = ImuMessage(int(b.seq[row]), int(b.status[row]), int(b.mode[row]), int(b.time_tag[row]),
                          tuple(int(x) for x in b.gyro[row]), tuple(int(x) for x in b.accel[row]))
-        assert b.data[row] == ref.encode()
-        assert ImuMessage.decode(b.data[row]) == ref
+        assert b.records[row].tobytes() == ref.encode()
+        assert ImuMessage.decode(b.records[row].tobytes()) == ref
     assert np.all(b.status == 0xFF) and np.all(b.mode == MODE_PPSM_B | MODE_BIT_OK)
     assert np.all(np.mod(np.diff(b.seq.astype(int)), 256) == 1)
 
@@ -176,7 +176,7 @@ def test_batches_do_not_change_the_output():
     many = make({"arw_deg_rt_h": 0.1, "brw_deg_h_rt_h": 1.0})
     a = one.messages(one.first_index, 1_000)
     parts = [many.messages(many.next_index, n) for n in (1, 333, 666)]
-    assert a.data == [d for p in parts for d in p.data]
+    assert a.records.tobytes() == b"".join(p.records.tobytes() for p in parts)
     assert np.array_equal(a.put_met, np.concatenate([p.put_met for p in parts]))
     with pytest.raises(ValueError):
         many.messages(0, 10)

@@ -1,60 +1,57 @@
-"""Real-time factor of each link: MET seconds run per wall second in virtual (lockstep) mode.
+"""Real-time factor and peak memory per link and FSW: `hil run` of a profile in virtual time.
 
-Runs `hil run` (a real FSW process over a real link) for each link and measures the loop from
-the recording itself: MET span / wall span of the frames that crossed, so FSW start-up and
-scoring are left out. CAN runs use udp_multicast in a private network namespace (skipped where
-`unshare -rn` is not permitted). Usage: python bench/realtime_factor.py [--duration S] [--fsw NAME]
+The real-time factor is the run's own `realtime_factor` metric: MET seconds per wall second from
+the first to the last frame across the bus (FSW start-up and the reports are left out). Peak RSS
+of the harness is measured from outside (wait4 of the `hil run` process, reports included), of
+the FSW by the harness (wait4 of its child). CAN runs use udp_multicast in a private network
+namespace (skipped where `unshare -rn` is not permitted). Prints figures; asserts nothing.
+
+    python bench/realtime_factor.py [--duration 3600] [--fsw build47 build49 ours] [--link serial canfd can]
 """
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from harness import netns                      # noqa: E402
-from harness.run_data import load_run          # noqa: E402
+from bench.hil_process import ROOT, mcap_bytes_per_second, run_hil, summary  # noqa: E402
+from harness import netns  # noqa: E402
 
-LINKS = {"serial (pty)": ["--link", "serial"],
-         "CAN FD (udp_multicast)": ["--link", "can"],
-         "classic CAN (udp_multicast)": ["--link", "can", "--classic-can"]}
-
-
-def measure(profile: Path, fsw: str, duration: float, link_args: list[str], out: Path) -> tuple[float, float, int]:
-    """(real-time factor of the loop, whole command wall time, frames) for one link."""
-    cmd = [sys.executable, "-m", "harness.cli", "run", str(profile), "--fsw", fsw, "--duration",
-           str(duration), "--out", str(out), "--no-progress", *link_args]
-    start = time.perf_counter()
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    if done.returncode not in (0, 1):
-        raise RuntimeError(f"{' '.join(cmd)} exited {done.returncode}: {done.stdout}{done.stderr}")
-    frames = load_run(out / "run.mcap").table("/bus/frames")
-    met, when = frames["met"], frames["wall"]
-    return (met.max() - met.min()) / (when.max() - when.min()), wall, len(met)
+LINKS = {"serial": ["--link", "serial"], "canfd": ["--link", "can"], "can": ["--link", "can", "--classic-can"]}
+NAMES = {"serial": "serial (pty)", "canfd": "CAN FD (udp_multicast)", "can": "classic CAN (udp_multicast)"}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", type=Path, default=ROOT / "profiles" / "paper_burst.toml")
-    parser.add_argument("--fsw", default="build49")
-    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--fsw", nargs="+", default=["build47", "build49", "ours"],
+                        help="built-in names, or paths of FSW programs (e.g. examples/c_fsw/minimal_fsw)")
+    parser.add_argument("--link", nargs="+", default=list(LINKS), choices=list(LINKS))
+    parser.add_argument("--duration", type=float, default=3600.0)
     args = parser.parse_args()
     can_ok = netns.unshare_available()
-    print(f"real-time factor, virtual clock, {args.fsw}, {args.duration:g} s of {args.profile.name}")
+    print(f"virtual clock, {args.duration:g} s of {args.profile.name}")
+    print(f"{'link':28s} {'fsw':8s} {'x real time':>11s} {'harness MB':>10s} {'FSW MB':>7s} {'MCAP B/s':>9s} {'wall s':>7s}")
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (name, link_args) in enumerate(LINKS.items()):
-            if "--link" in link_args and "can" in link_args and not can_ok:
-                print(f"  {name:30s} skipped: no private network namespace (unshare -rn)")
+        for link in args.link:
+            if link != "serial" and not can_ok:
+                print(f"{NAMES[link]:28s} skipped: no private network namespace (unshare -rn)")
                 continue
-            rtf, wall, frames = measure(args.profile, args.fsw, args.duration, link_args, Path(tmp) / str(i))
-            print(f"  {name:30s} {rtf:7.1f} x real time  ({frames} frames, {frames * rtf / args.duration:,.0f} "
-                  f"frames/s, command {wall:.1f} s)")
+            for fsw in args.fsw:
+                out = Path(tmp) / f"{link}-{fsw}"
+                choice = ["--fsw-cmd", fsw] if "/" in fsw else ["--fsw", fsw]
+                m = run_hil("run", str(args.profile), *choice, "--duration", str(args.duration), "--out", str(out),
+                            "--no-progress", *LINKS[link])
+                if m.code not in (0, 1):
+                    print(f"{NAMES[link]:28s} {fsw:8s} broke (exit {m.code}): {m.output.strip().splitlines()[-1:]}")
+                    continue
+                metrics = summary(out)["metrics"]
+                print(f"{NAMES[link]:28s} {Path(fsw).name:8s} {metrics['realtime_factor']:11.0f} {m.peak_rss_mb:10.0f} "
+                      f"{metrics.get('fsw_peak_rss_mb') or float('nan'):7.0f} {mcap_bytes_per_second(out):9.0f} "
+                      f"{m.wall_s:7.1f}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Monte Carlo aggregation: the runs' summary.json and attitude_series.npz -> ensemble figures.
+"""Monte Carlo aggregation: the runs' summary.json and attitude_series.npy -> ensemble figures.
 
 Criteria: pass rate of each profile criterion (matched by position: a summary lists the profile's
 criteria in order). NEES / NIS: (a) the mean over runs and time against three 95 % intervals:
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
-from harness.attitude_series import ARCSEC, AttitudeSeries
-from harness.consistency import LEVEL, chi2_mean_interval
-from harness.report import ATTITUDE_SERIES, load_series
+from harness.report import SERIES_FILE, AttitudeSeries, load_series
 from harness.scoring import json_safe
+from harness.scoring.attitude_join import ARCSEC
+from harness.scoring.consistency import LEVEL, chi2_mean_interval
 
 EXIT_PASS, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 1, 2, 3
 
@@ -43,7 +43,7 @@ class RunOutcome:
         return self.exit_code not in (EXIT_PASS, EXIT_FAIL) or self.summary is None
 
     def series(self) -> AttitudeSeries | None:
-        path = Path(self.out_dir) / ATTITUDE_SERIES
+        path = Path(self.out_dir) / SERIES_FILE
         return load_series(path) if path.exists() else None
 
 

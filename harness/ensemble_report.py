@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 
 from harness.ensemble import Ensemble, RunOutcome  # noqa: E402
 from harness.report import junit_document  # noqa: E402
-from harness.report_html import CSS, _fmt, _rows  # noqa: E402
+from harness.report.html import CSS, _fmt, _rows  # noqa: E402
 
 DPI = 80
 

@@ -46,6 +46,7 @@ class FswProcess:
     popen: subprocess.Popen
     stderr_path: Path
     _stderr: object = field(repr=False, default=None)
+    peak_rss_kb: int | None = None      # VmHWM as last sampled (sample_memory), while it ran
 
     @classmethod
     def start(cls, argv: list[str], env: dict[str, str], stderr_path: Path) -> "FswProcess":
@@ -62,6 +63,17 @@ class FswProcess:
     def poll(self) -> int | None:
         """Exit code once the process has ended, else None."""
         return self.popen.poll()
+
+    def sample_memory(self) -> None:
+        """Read the FSW's peak RSS so far (VmHWM; wait4's ru_maxrss would count the harness's
+        pages the child shared between fork and exec)."""
+        try:
+            status = Path(f"/proc/{self.pid}/status").read_text()
+        except OSError:
+            return
+        for line in status.splitlines():
+            if line.startswith("VmHWM:"):
+                self.peak_rss_kb = max(self.peak_rss_kb or 0, int(line.split()[1]))
 
     def wait(self, timeout: float) -> int | None:
         try:

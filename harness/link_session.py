@@ -1,29 +1,39 @@
 """One run's conversation with the FSW over the link: handshake, major frames, stop.
 
-Virtual clock: lockstep. A major frame's events go out back to back, then SYNC(n), then the
-harness reads the uplink until ACK(n), so no frame is lost however fast both sides run.
-Realtime clock: every event leaves at its MET on the wall clock (time.perf_counter); the uplink
-is read while waiting, and ACK(n) is never waited for before the next frame (the FSW cannot slow
-the bus). Every frame is recorded as it crosses, with MET, IMU clock seconds and wall time.
+Virtual clock: a pipelined lockstep. A major frame's downlink goes out in one batch, then
+SYNC(n); up to `window` frames may be in flight before the harness waits for the oldest ACK, so
+the harness prepares and sends the next seconds while the FSW works on earlier ones. The FSW
+sees the same bytes in the same order whatever the window (its answers cannot change the
+downlink of an open-loop run), so runs stay deterministic; window = 1 is plain lockstep, the
+unit a closed loop will shrink to one control cycle.
+Realtime clock: every message leaves at its MET on the wall clock (time.perf_counter); the uplink
+is read while waiting, and ACKs are never waited for (the FSW cannot slow the bus).
+Uplink frames belong to the oldest frame not yet acknowledged; ACK(n) closes frame n, which is
+then written (harness.recording) and handed to `on_record` (the live scorer).
 """
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from harness.fsw_process import FswProcess
-from harness.links import DownlinkFaults, HarnessLink
-from harness.recorder import RunRecorder
-from icd.framing import Frame
-from icd.messages import (READY_SECOND, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello,
-                          ImuPull, Message, Stop, Sync,
-                          TrackerMessage, TRACKER_CAN_IDS)
+from harness.links import FAULT_CODES, DownlinkFaults, HarnessLink
+from harness.recording import Frames, RunRecorder, SecondRecord
+from harness.recording.layout import MESSAGE_TOPICS, PACING
+from harness.scenario import MajorFrame
+from icd.bulk import decode_records, encode_records
+from icd.framing import SERIAL_DELIMITER
+from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, Hello, ImuPull, Stop, Sync,
+                          message_types_by_id)
 
 POLL_S = 0.05            # longest single wait, so a dead FSW is noticed quickly
-UPLINK_TOPICS = {Hello: "/fsw/hello", FswSample: "/fsw/sample", FswSecond: "/fsw/second", Ack: "/fsw/ack",
-                 FswAttitude: "/fsw/attitude", FswAttitudeCov: "/fsw/attitude_cov"}
+TRACKER_BY_ID = {can_id: name for name, can_id in TRACKER_CAN_IDS.items()}
+TYPES = message_types_by_id()
 
 
 class Broken(Exception):
@@ -34,160 +44,286 @@ class Broken(Exception):
         self.kind = kind
 
 
-def downlink_topic(message: Message, tracker: str | None) -> str:
-    if isinstance(message, ImuPull):
-        return "/bus/imu_pull"
-    if isinstance(message, TrackerMessage):
-        return f"/bus/{tracker or 'ast1'}"
-    return "/harness/" + type(message).NAME.lower()
+class _FrameLog:
+    """Frames of one direction as they cross, kept as batches (one MET and wall time each) until
+    the major frame closes."""
+
+    def __init__(self) -> None:
+        self.ids: list[int] = []
+        self.data: list[bytes] = []
+        self.fault: list[int] | None = None
+        self._batches: list[tuple[int, float, float]] = []       # (frames, MET, wall)
+        self._frame_met: list[float] = []                       # or one MET per frame (downlink)
+
+    def add(self, ids: list[int], data: list[bytes], met: float | list[float], wall: float,
+            fault: list[int] | None = None) -> None:
+        if fault is not None or self.fault is not None:
+            self.fault = (self.fault if self.fault is not None else [0] * len(self.data)) + (fault or [0] * len(data))
+        self.ids += ids
+        self.data += data
+        if isinstance(met, list):
+            self._frame_met += met
+            self._batches.append((len(data), math.nan, wall))
+        else:
+            self._batches.append((len(data), met, wall))
+
+    def extend(self, other: "_FrameLog") -> None:
+        """Put other's frames first (uplink that arrived while nothing was open)."""
+        merged = _FrameLog()
+        for log in (other, self):
+            merged.ids += log.ids
+            merged.data += log.data
+            merged._batches += log._batches
+            merged._frame_met += log._frame_met
+        merged.fault = None if other.fault is None and self.fault is None else \
+            (other.fault or [0] * len(other.data)) + (self.fault or [0] * len(self.data))
+        self.__dict__.update(merged.__dict__)
+
+    def frames(self, tau) -> Frames:
+        counts = np.array([n for n, _, _ in self._batches], np.int64)
+        met = np.repeat(np.array([m for _, m, _ in self._batches], float), counts)
+        if self._frame_met:
+            met[np.isnan(met)] = self._frame_met
+        wall = np.repeat(np.array([w for _, _, w in self._batches], float), counts)
+        fault = np.zeros(len(self.data), np.uint8) if self.fault is None else np.asarray(self.fault, np.uint8)
+        return Frames(np.asarray(self.ids, np.int16), self.data, met, tau(met), wall, fault)
 
 
-class ImuTime:
-    """IMU clock seconds at a MET: the scenario's clock if it exposes one, else the truth's
-    (sample MET, IMU clock) pairs of the current second, extended linearly (the clock is smooth)."""
-
-    def __init__(self, scenario) -> None:
-        clock = getattr(scenario, "clock", None) or getattr(scenario, "imu_clock", None)
-        self._tau = clock.tau if clock is not None and hasattr(clock, "tau") else None
-        self._met = np.array([0.0, 1.0])
-        self._imu = np.array([math.nan, math.nan])
-
-    def update(self, truth) -> None:
-        if self._tau is None and len(truth.msg_sample_met) >= 2:
-            self._met = np.asarray(truth.msg_sample_met, float)
-            self._imu = np.asarray(truth.msg_imu_clock, float)
-
-    def at(self, met: np.ndarray | float) -> np.ndarray:
-        met = np.asarray(met, float)
-        if self._tau is not None:
-            return np.asarray(self._tau(met), float)
-        slope = (self._imu[-1] - self._imu[0]) / (self._met[-1] - self._met[0])
-        return self._imu[0] + (met - self._met[0]) * slope if np.isfinite(slope) else met * math.nan
+@dataclass
+class _Open:
+    """A frame sent and not yet closed: its record and the links' frames collected so far."""
+    record: SecondRecord
+    sync_met: float
+    sync_wall: float = math.nan
+    down: _FrameLog = field(default_factory=_FrameLog)
+    up: _FrameLog = field(default_factory=_FrameLog)
+    samples: list[bytes] = field(default_factory=list)
+    pacing: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 class LinkSession:
     """The harness end of the FSW protocol for one run; records everything it sends and hears."""
 
-    def __init__(self, link: HarnessLink, recorder: RunRecorder, faults: DownlinkFaults,
-                 fsw: FswProcess | None, scenario, clock: str, ack_timeout_s: float,
-                 ready_timeout_s: float) -> None:
+    def __init__(self, link: HarnessLink, recorder: RunRecorder, faults: DownlinkFaults, fsw: FswProcess | None,
+                 imu_clock, start_met: float, clock: str, ack_timeout_s: float, ready_timeout_s: float,
+                 window: int = 1, on_record: Callable[[SecondRecord], None] = lambda r: None) -> None:
         if clock not in ("virtual", "realtime"):
             raise ValueError(f"unknown clock {clock!r}: expected virtual or realtime")
         self.link, self.recorder, self.faults, self.fsw = link, recorder, faults, fsw
-        self.realtime = clock == "realtime"
+        self.tau, self.on_record = imu_clock.tau, on_record
+        self.realtime, self.window = clock == "realtime", max(1, window) if clock == "virtual" else 1 << 30
         self.ack_timeout_s, self.ready_timeout_s = ack_timeout_s, ready_timeout_s
-        self.imu_time = ImuTime(scenario)
-        self.met = float(scenario.profile.run.start_met) if hasattr(scenario, "profile") else 0.0
-        self.acked: set[int] = set()
+        self.met = float(start_met)
+        self.open: deque[_Open] = deque()
         self.hello: Hello | None = None
-        self.sync_wall: dict[int, float] = {}    # realtime: second -> wall time SYNC(n) went out
-        self._wall0 = self._met0 = None
+        self.ready = False
         self.interrupted = ""                    # set by a signal handler: stop at the next safe point
+        self._orphans = _Open(SecondRecord(int(start_met) - 1), float(start_met))   # uplink with nothing open
+        self._partial = b""                      # serial: bytes of an uplink frame not yet complete
+        self._wall0 = self._met0 = None
+        self._memory_sampled = 0.0
+        self._framing = link.endpoint.framing
+        self._decoder = link.endpoint.decoder
 
     # --- phases -----------------------------------------------------------------------
     def handshake(self) -> None:
         """Hello then ACK(READY) from the FSW (an external FSW may be slow to appear)."""
-        self._wait_for(lambda: self.hello is not None and READY_SECOND in self.acked,
-                       self.ready_timeout_s, "Hello and ACK(READY)")
-        self.recorder.event("fsw_ready", self.met, name=self.hello.name.rstrip(b"\0").decode("ascii", "replace"))
+        self.open.append(self._orphans)
+        self._orphans = _Open(SecondRecord(self._orphans.record.second), self.met)
+        self._wait_for(lambda: self.ready and self.hello is not None, self.ready_timeout_s, "Hello and ACK(READY)")
+        self._close_oldest()          # the preamble record: Hello and ACK(READY)
+        name = self.hello.name.rstrip(b"\0").decode("ascii", "replace")
+        self.recorder.event("fsw_ready", self.met, self._orphans.record.second, name=name)
 
-    def second(self, frame) -> None:
-        self.imu_time.update(frame.truth)
-        self.recorder.truth(frame.truth)
-        events = sorted(frame.events, key=lambda e: e.met)
+    def second(self, frame: MajorFrame) -> None:
+        """Send one major frame (waiting first while `window` frames are in flight)."""
+        self._wait_for(lambda: len(self.open) < self.window, self.ack_timeout_s, f"ACK({frame.second - self.window})")
+        record = SecondRecord(frame.second, frame.truth, pulls=frame.pulls,
+                              trackers=_trackers_by_name(frame))
+        self.open.append(_Open(record, frame.sync_met))
+        self._take_orphans()
         if self.realtime:
-            self._paced_events(events)
-        else:                             # lockstep: the whole second in one write
-            self._send_batch([(e.message, e.tracker, e.met) for e in events])
-        sync_met = max(float(frame.second + 1), self.met)
-        self._send(Sync(frame.second), None, sync_met)
-        if self.realtime:
-            self.sync_wall[frame.second] = time.perf_counter()
-            self._check_overdue_acks()
+            self._paced(frame)
         else:
-            self._wait_for(lambda: frame.second in self.acked, self.ack_timeout_s, f"ACK({frame.second})")
-        self.recorder.flush()
+            self._send_frame(frame)
+        self._send_control(Sync(frame.second), frame.sync_met)
+        self.open[-1].sync_wall = now = time.perf_counter()
+        if self.realtime:
+            self._check_overdue()
+        if self.fsw is not None and now - self._memory_sampled >= 1.0:
+            self.fsw.sample_memory()
+            self._memory_sampled = now
 
     def stop(self, last_second: int) -> None:
-        self._send(Stop(last_second), None, self.met)
-        if self.realtime:
-            self.sync_wall.setdefault(last_second, time.perf_counter())
-        self._wait_for(lambda: last_second in self.acked, self.ack_timeout_s, f"ACK({last_second}) to STOP")
-        self.recorder.event("stopped", self.met, second=last_second)
+        """STOP(last) once every frame is acknowledged; its ACK closes the run's last record."""
+        self._wait_for(lambda: not self.open, self.ack_timeout_s, "the last ACKs")
+        if self.fsw is not None:
+            self.fsw.sample_memory()
+        self.open.append(_Open(SecondRecord(last_second + 1), self.met))
+        self._take_orphans()
+        self._send_control(Stop(last_second), self.met)
+        self._wait_for(lambda: not self.open, self.ack_timeout_s, f"ACK({last_second}) to STOP")
+        self.recorder.event("stopped", self.met, last_second + 1, second=last_second)
+
+    def finish(self) -> None:
+        """Write every frame still open, as far as it got (a crash, a dead link, an interrupt)."""
+        if not self.open and (self._orphans.up.data or self._orphans.record.messages):
+            self.open.append(_Open(SecondRecord(self._orphans.record.second + 1), self.met))
+        if self.open:
+            self._take_orphans()
+        while self.open:
+            self._close_oldest()
 
     # --- downlink -----------------------------------------------------------------------
-    def _send(self, message: Message, tracker: str | None, met: float) -> None:
-        self._send_batch([(message, tracker, met)])
+    def _send_frame(self, frame: MajorFrame) -> None:
+        """The frame's pulls and tracker messages, in bus order, in one batch."""
+        is_tracker, rows = frame.bus_order()
+        pulls, trackers = encode_records(frame.pulls), encode_records(frame.trackers)
+        messages, ids, mets = [], [], []
+        for trk, row in zip(is_tracker.tolist(), rows.tolist()):
+            if trk:
+                messages.append(trackers[row])
+                ids.append(int(frame.tracker_ids[row]))
+                mets.append(float(frame.pull_met[frame.tracker_after[row]]))
+            else:
+                messages.append(pulls[row])
+                ids.append(ImuPull.CAN_ID)
+                mets.append(float(frame.pull_met[row]))
+        self._send(ids, messages, mets, data=True)
 
-    def _send_batch(self, items: list[tuple[Message, str | None, float]]) -> None:
-        """Encode, inject faults, send in one go, then record each frame as it crossed."""
-        self._check_interrupted()
-        encode, apply = self.link.endpoint.framing.encode, self.faults.apply
-        outs = [apply(m, encode(m, TRACKER_CAN_IDS[t] if t else None)) for m, t, _ in items]
-        sent = [o.frame for out in outs for o in out if o.sent]
-        if sent:
-            self.link.send(sent)
-        wall = time.time()
-        mets = np.array([met for _, _, met in items])
-        for (message, tracker, met), tau, out in zip(items, self.imu_time.at(mets).tolist(), outs):
-            for o in out:
-                self.recorder.frame("down", self.link.kind, o.frame, met, tau, wall, fault=o.fault)
-            self.recorder.message(downlink_topic(message, tracker), message, met)
-        if items:
-            self.met = items[-1][2]
-
-    def _paced_events(self, events) -> None:
+    def _paced(self, frame: MajorFrame) -> None:
+        """Realtime: each message at its MET on the wall clock; the lag of each pull is recorded."""
+        is_tracker, rows = frame.bus_order()
+        pulls, trackers = encode_records(frame.pulls), encode_records(frame.trackers)
         if self._wall0 is None:
-            self._wall0, self._met0 = time.perf_counter(), events[0].met if events else self.met
-        for event in events:
-            target = self._wall0 + (event.met - self._met0)
+            self._wall0, self._met0 = time.perf_counter(), float(frame.pull_met[0])
+        for trk, row in zip(is_tracker.tolist(), rows.tolist()):
+            met = float(frame.pull_met[frame.tracker_after[row]] if trk else frame.pull_met[row])
+            target = self._wall0 + (met - self._met0)
             self._pump_until(target)
             lag = time.perf_counter() - target
-            self._send(event.message, event.tracker, event.met)
-            if isinstance(event.message, ImuPull):
-                self.recorder.pacing(event.met, lag, math.nan)
+            self._send([int(frame.tracker_ids[row]) if trk else ImuPull.CAN_ID], [trackers[row] if trk else pulls[row]],
+                       [met], data=True)
+            if not trk:
+                self.open[-1].pacing.append((met, lag, math.nan))
+
+    def _send_control(self, message, met: float) -> None:
+        self._send([message.CAN_ID], [message.encode()], [met], data=False)
+        self.open[-1].record.messages.append((MESSAGE_TOPICS[type(message)], met, message))
+
+    def _send(self, ids: list[int], messages: list[bytes], mets: list[float], data: bool) -> None:
+        """Frame, inject faults (data messages only), send in one batch, record each frame."""
+        self._check_interrupted()
+        frame_ids, frames, counts = self._framing.encode_many(ids, messages)
+        frame_met = mets if len(counts) == len(frames) else [m for m, n in zip(mets, counts) for _ in range(n)]
+        faults = None
+        if data and self.faults.active:
+            frame_ids, frames, faults, frame_met = self._inject(messages, frame_ids, frames, counts, mets)
+            kept = [k for k, code in enumerate(faults) if code != FAULT_CODES["drop"]]
+            self.link.send_many([frame_ids[k] for k in kept], [frames[k] for k in kept])
+        else:
+            self.link.send_many(frame_ids, frames)
+        self.open[-1].down.add(frame_ids, frames, list(frame_met), time.time(), faults)
+        self.met = max(self.met, mets[-1])
+
+    def _inject(self, messages, frame_ids, frames, counts, mets):
+        out_ids, out_frames, out_codes, out_met, at = [], [], [], [], 0
+        for message, n, met in zip(messages, counts, mets):
+            f_ids, f_data, codes = self.faults.apply(len(message), frame_ids[at:at + n], frames[at:at + n])
+            out_ids += f_ids
+            out_frames += f_data
+            out_codes += codes
+            out_met += [met] * len(f_data)
+            at += n
+        return out_ids, out_frames, out_codes, out_met
 
     # --- uplink -------------------------------------------------------------------------
     def _uplink_met(self) -> float:
         if self.realtime and self._wall0 is not None:
             return self._met0 + (time.perf_counter() - self._wall0)
-        return self.met
+        return self.open[0].sync_met if self.open else self.met
 
     def _pump(self, timeout: float) -> None:
-        """Read and record whatever the FSW sent within timeout; a dead FSW breaks the run."""
+        """Read and attribute whatever the FSW sent within timeout; a dead FSW breaks the run."""
         self._check_interrupted()
-        received = self.link.endpoint.recv_with_frames(timeout)
-        if received:
-            met, wall = self._uplink_met(), time.time()
-            tau = float(self.imu_time.at(met))
-            for frame, messages in received:
-                self._record_up(frame, messages, met, tau, wall)
+        ids, datas = self.link.endpoint.transport.recv_many(timeout)
+        if datas:
+            self._receive(ids, datas)
         elif self.fsw is not None and self.fsw.poll() is not None:
             self._pump_tail()
             raise self._crash()
 
-    def _record_up(self, frame: Frame, messages: list[Message], met: float, tau: float, wall: float) -> None:
-        self.recorder.frame("up", self.link.kind, frame, met, tau, wall)
-        for message in messages:
-            self.recorder.message(UPLINK_TOPICS.get(type(message), "/fsw/other"), message, met)
-            if isinstance(message, Ack):
-                self._on_ack(message.second)
-            elif isinstance(message, Hello):
-                self.hello = message
+    def _receive(self, ids: list[int], datas: list[bytes]) -> None:
+        """Attribute the frames, up to each ACK, to the oldest open frame (ACK(n) closes frame n)."""
+        wall = time.time()
+        if ids and ids[0] < 0:                       # serial: split the byte stream into its frames
+            *frames, self._partial = (self._partial + b"".join(datas)).split(SERIAL_DELIMITER)
+            datas = [f + SERIAL_DELIMITER for f in frames]
+            ids = [-1] * len(datas)
+        results = self._decoder.feed_indexed(ids, datas)
+        frame_at = message_at = 0
+        for i, (k, can_id, data) in enumerate(results):
+            if can_id == FswSample.CAN_ID:
+                continue
+            target = self._take(ids, datas, results, frame_at, k + 1, message_at, i, wall)
+            frame_at, message_at = k + 1, i + 1
+            self._on_message(target, can_id, data)
+        self._take(ids, datas, results, frame_at, len(datas), message_at, len(results), wall)
 
-    def _on_ack(self, second: int) -> None:
-        self.acked.add(second)
-        sent = self.sync_wall.pop(second, None)
-        if sent is not None:
-            self.recorder.pacing(self._uplink_met(), math.nan, time.perf_counter() - sent)
+    def _take(self, ids, datas, results, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
+        """Frames f0:f1 and the samples among messages m0:m1 go to the receiving frame (returned)."""
+        target = self.open[0] if self.open else self._orphans
+        if f1 > f0:
+            target.up.add(ids[f0:f1], datas[f0:f1], self._uplink_met(), wall)
+        target.samples += [data for _, can_id, data in results[m0:m1] if can_id == FswSample.CAN_ID]
+        return target
+
+    def _on_message(self, target: _Open, can_id: int, data: bytes) -> None:
+        cls = TYPES[can_id]
+        message = cls.decode(data)
+        target.record.messages.append((MESSAGE_TOPICS.get(cls, "/fsw/other"), self._uplink_met(), message))
+        if isinstance(message, Hello):
+            self.hello = message
+        elif isinstance(message, Ack):
+            self._on_ack(target, message.second)
+
+    def _on_ack(self, target: _Open, second: int) -> None:
+        """READY ends the handshake (which closes the preamble itself); ACK(n) closes frame n; the
+        ACK(last) that answers STOP closes the postamble."""
+        if second == READY_SECOND:
+            self.ready = True
+            return
+        if target is self._orphans or not self.open:
+            return
+        oldest = self.open[0].record
+        if second == oldest.second or (oldest.truth is None and second == oldest.second - 1):
+            self.open[0].pacing.append((self._uplink_met(), math.nan, time.perf_counter() - self.open[0].sync_wall))
+            self._close_oldest()
+
+    def _close_oldest(self) -> None:
+        done = self.open.popleft()
+        r = done.record
+        r.down, r.up = done.down.frames(self.tau), done.up.frames(self.tau)
+        r.samples = decode_records(FswSample, done.samples)
+        if done.pacing:
+            r.pacing = np.array(done.pacing, PACING.dtype)
+        self.recorder.write(r)
+        self.on_record(r)
+
+    def _take_orphans(self) -> None:
+        """Uplink that arrived while no frame was open belongs to the next one."""
+        if self._orphans.up.data or self._orphans.record.messages:
+            self.open[-1].up.extend(self._orphans.up)
+            self.open[-1].samples[:0] = self._orphans.samples
+            self.open[-1].record.messages[:0] = self._orphans.record.messages
+            self._orphans = _Open(SecondRecord(self._orphans.record.second), self.met)
 
     def _pump_tail(self) -> None:
         """After the FSW exited: record what it still had in flight."""
         for _ in range(3):
-            received = self.link.endpoint.recv_with_frames(0.02)
-            met, wall = self._uplink_met(), time.time()
-            for frame, messages in received:
-                self._record_up(frame, messages, met, float(self.imu_time.at(met)), wall)
+            ids, datas = self.link.endpoint.transport.recv_many(0.02)
+            if datas:
+                self._receive(ids, datas)
 
     def _pump_until(self, target_wall: float) -> None:
         while (left := target_wall - time.perf_counter()) > 0:
@@ -201,23 +337,32 @@ class LinkSession:
                 raise self._dead(what, timeout_s)
             self._pump(min(left, POLL_S))
 
-    def _check_overdue_acks(self) -> None:
+    def _check_overdue(self) -> None:
         now = time.perf_counter()
-        for second, sent in self.sync_wall.items():
-            if now - sent > self.ack_timeout_s:
-                raise self._dead(f"ACK({second})", self.ack_timeout_s)
+        if self.open and now - self.open[0].sync_wall > self.ack_timeout_s:
+            raise self._dead(f"ACK({self.open[0].record.second})", self.ack_timeout_s)
 
     # --- breakage -------------------------------------------------------------------------
+    def _event_second(self) -> int:
+        return self.open[0].record.second if self.open else self._orphans.record.second
+
     def _crash(self) -> Broken:
         code = self.fsw.poll()
-        self.recorder.event("fsw_crash", self._uplink_met(), exit_code=code, stderr=self.fsw.stderr_tail())
+        self.recorder.event("fsw_crash", self._uplink_met(), self._event_second(), exit_code=code,
+                            stderr=self.fsw.stderr_tail())
         return Broken("fsw_crash", f"FSW exited with code {code} at MET {self._uplink_met():.3f}")
 
     def _check_interrupted(self) -> None:
         if self.interrupted:
-            self.recorder.event("interrupted", self._uplink_met(), signal=self.interrupted)
+            self.recorder.event("interrupted", self._uplink_met(), self._event_second(), signal=self.interrupted)
             raise Broken("interrupted", f"interrupted by {self.interrupted} at MET {self._uplink_met():.3f}")
 
     def _dead(self, what: str, timeout_s: float) -> Broken:
-        self.recorder.event("link_dead", self._uplink_met(), waiting_for=what, timeout_s=timeout_s)
+        self.recorder.event("link_dead", self._uplink_met(), self._event_second(), waiting_for=what,
+                            timeout_s=timeout_s)
         return Broken("link_dead", f"no {what} from the FSW within {timeout_s:g} s")
+
+
+def _trackers_by_name(frame: MajorFrame) -> dict[str, np.ndarray]:
+    return {TRACKER_BY_ID[can_id]: frame.trackers[frame.tracker_ids == can_id]
+            for can_id in sorted(set(frame.tracker_ids.tolist()))}

@@ -17,8 +17,8 @@ import serial
 
 from harness import netns
 from harness.profile import FaultsSection
-from icd.framing import Frame, make_framing
-from icd.messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, ImuPull, Message, TrackerMessage
+from icd.framing import make_framing
+from icd.messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, TrackerMessage
 from icd.transport import CanTransport, Endpoint, SerialTransport, open_can_bus, open_pty_pair
 
 UDP_MULTICAST = "udp_multicast"
@@ -36,9 +36,9 @@ class HarnessLink:
     fsw_serial_url: str = ""  # for "{serial_url}" in a custom FSW command
     description: str = ""
 
-    def send(self, frames: list[Frame]) -> None:
-        # udp_multicast has no flow control: icd's CanTransport paces it and drains while it waits
-        self.endpoint.send_frames(frames)
+    def send_many(self, can_ids: list[int], datas: list[bytes]) -> None:
+        """One batch of frames (serial: one non-blocking write; udp_multicast is paced by icd)."""
+        self.endpoint.transport.send_many(can_ids, datas, self.endpoint.framing.is_fd)
 
     def close(self) -> None:
         self.endpoint.transport.close()
@@ -48,10 +48,10 @@ def open_serial_link(serial_url: str | None = None, fsw_serial_url: str = "") ->
     """A pty pair by default (FSW gets the slave path); else a pyserial URL (real port, socket://)."""
     if serial_url is None:
         master, slave_path = open_pty_pair()
-        transport, fsw_url, what = SerialTransport(master), slave_path, f"pty {slave_path}"
+        transport, fsw_url, what = SerialTransport(master, nonblocking=True), slave_path, f"pty {slave_path}"
     else:
         port = serial.serial_for_url(serial_url, timeout=0)
-        transport, fsw_url, what = SerialTransport(port), fsw_serial_url, f"serial {serial_url}"
+        transport, fsw_url, what = SerialTransport(port, nonblocking=True), fsw_serial_url, f"serial {serial_url}"
     env = {"HIL_LINK": "serial", "HIL_SERIAL_URL": fsw_url}
     return HarnessLink("serial", Endpoint(transport, make_framing("serial")), env, fsw_url, what)
 
@@ -120,15 +120,7 @@ def _enlarge_receive_buffer(bus: can.BusABC) -> None:
 
 # --- downlink fault injection --------------------------------------------------------------
 
-@dataclass(frozen=True)
-class OutFrame:
-    """A downlink frame as injected: fault "" (clean), "corrupt", "duplicate", "garbage" or "drop"."""
-    frame: Frame
-    fault: str = ""
-
-    @property
-    def sent(self) -> bool:
-        return self.fault != "drop"
+FAULT_CODES = {"": 0, "corrupt": 1, "drop": 2, "duplicate": 3, "garbage": 4}   # harness.recording.FAULTS
 
 
 @dataclass
@@ -155,35 +147,37 @@ class DownlinkFaults:
         return max(f.corrupt_probability, f.drop_probability, f.duplicate_probability,
                    f.garbage_probability) > 0
 
-    def apply(self, message: Message, frames: list[Frame]) -> list[OutFrame]:
-        if not self.active or not isinstance(message, (ImuPull, TrackerMessage)):
-            return [OutFrame(f) for f in frames]
+    def apply(self, size: int, ids: list[int], frames: list[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        """The frames of one data message (of `size` bytes) as injected: (ids, bytes, fault codes);
+        a dropped frame stays in the list (fault 2) and is recorded but not sent."""
         draw = self.rng.random(4)     # always four draws: the stream does not depend on outcomes
         f = self.faults
         if draw[1] < f.drop_probability:
             self.counts["drop"] += 1
-            return [OutFrame(fr, "drop") for fr in frames]
-        out = [OutFrame(fr) for fr in frames]
+            return ids, frames, [FAULT_CODES["drop"]] * len(frames)
+        sent, codes = list(frames), [0] * len(frames)
         if draw[0] < f.corrupt_probability:
             self.counts["corrupt"] += 1
-            i = int(self.rng.integers(len(out)))
-            out[i] = OutFrame(self._flip_bit(frames[i], i, message.size()), "corrupt")
-        if draw[2] < f.duplicate_probability:
+            i = int(self.rng.integers(len(frames)))
+            sent[i], codes[i] = self._flip_bit(frames[i], i, size), FAULT_CODES["corrupt"]
+        ids = list(ids)
+        if draw[2] < f.duplicate_probability:       # a clean second copy of the whole transfer
             self.counts["duplicate"] += 1
-            out += [OutFrame(fr, "duplicate") for fr in frames]
+            ids, sent, codes = ids + ids, sent + list(frames), codes + [FAULT_CODES["duplicate"]] * len(frames)
+        frames = sent
         if draw[3] < f.garbage_probability and self.kind == "serial":
             self.counts["garbage"] += 1
-            out.insert(0, OutFrame(Frame(None, self._garbage()), "garbage"))
-        return out
+            ids, frames, codes = [-1] + ids, [self._garbage()] + frames, [FAULT_CODES["garbage"]] + codes
+        return ids, frames, codes
 
-    def _flip_bit(self, frame: Frame, index: int, size: int) -> Frame:
-        lo, hi = self._payload_span(len(frame.data), index, size)
-        data = bytearray(frame.data)
+    def _flip_bit(self, frame: bytes, index: int, size: int) -> bytes:
+        lo, hi = self._payload_span(len(frame), index, size)
+        data = bytearray(frame)
         pos, bit = int(self.rng.integers(lo, hi)), int(self.rng.integers(8))
         if self.kind == "serial" and data[pos] == 1 << bit:
             bit = (bit + 1) % 8           # a zero byte would split the COBS frame in two
         data[pos] ^= 1 << bit
-        return Frame(frame.arbitration_id, bytes(data), frame.is_fd)
+        return bytes(data)
 
     def _payload_span(self, length: int, index: int, size: int) -> tuple[int, int]:
         if self.kind == "serial":
@@ -196,4 +190,3 @@ class DownlinkFaults:
         """1-16 non-zero bytes: they merge with the next frame, which must still be recovered."""
         n = int(self.rng.integers(1, 17))
         return bytes(self.rng.integers(1, 256, n, dtype=np.uint8))
-

@@ -1,7 +1,9 @@
-"""The run loop: scenario -> link -> FSW -> recorder, in virtual lockstep or paced to the wall clock.
+"""The run loop: scenario -> link -> FSW -> recorder and the streamed analysis, in virtual
+lockstep (pipelined) or paced to the wall clock.
 
-Everything that crosses the link is recorded as it crosses; the run is then scored from the MCAP
-alone. The recorder is closed whatever happens (FSW crash, dead link, Ctrl-C, SIGTERM).
+Everything that crosses the link is recorded as it crosses, one major frame at a time, and scored
+as it closes (harness.analysis); `hil report` scores the recording again the same way. The
+recorder is closed whatever happens (FSW crash, dead link, Ctrl-C, SIGTERM).
 """
 from __future__ import annotations
 
@@ -14,17 +16,19 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from harness.analysis import RunAnalysis, analyse_recording, scoring_setup
 from harness.fsw_process import FswProcess, fsw_command, fsw_environment
 from harness.link_session import Broken, LinkSession
 from harness.links import DownlinkFaults, HarnessLink, open_can_link, open_serial_link
-from harness.profile import Profile, parse_profile
-from harness.recorder import RunRecorder
-from harness.report import write_reports
-from harness.run_data import load_run
+from harness.profile import Profile
+from harness.recording import RunReader, RunRecorder
+from harness.report import RecordingInfo
 from harness.scenario import Scenario
-from harness.scoring import Summary, score
+from harness.scoring import Summary
+from devices.ssiru import imu_clock_from_profile
 
 EXIT_PASS, EXIT_FAIL, EXIT_BROKEN = 0, 1, 3
+SERIAL_WINDOW = 4          # major frames in flight on serial (a pty buffers ~15 of them)
 
 
 @dataclass
@@ -43,6 +47,7 @@ class RunOptions:
     progress: bool = True
     ack_timeout_s: float = 10.0
     ready_timeout_s: float = 30.0
+    window: int | None = None          # frames in flight (virtual clock); None: per link
 
 
 @dataclass
@@ -91,14 +96,20 @@ def run_metadata(profile: Profile, options: RunOptions, seed: int, duration: flo
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
 
 
+def _window(options: RunOptions, link: HarnessLink) -> int:
+    """Serial ptys buffer several frames each way; udp_multicast has no flow control at all, so CAN
+    stays in lockstep (a frame's ~215 datagrams fit the smallest default socket buffers)."""
+    if options.window is not None:
+        return options.window
+    return SERIAL_WINDOW if link.kind == "serial" else 1
+
+
 def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: bool) -> None:
     session.handshake()
-    frames = scenario.major_frames(duration)
-    bar = tqdm(total=int(round(duration)), unit="s", desc="MET", disable=None if progress else True,
-               leave=False)
+    bar = tqdm(total=int(round(duration)), unit="s", desc="MET", disable=None if progress else True, leave=False)
     last = None
     try:
-        for frame in frames:
+        for frame in scenario.major_frames(duration):
             session.second(frame)
             last = frame.second
             bar.update(1)
@@ -117,12 +128,17 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
     link = open_link(options)              # before the FSW: nothing it sends is missed
     try:
         argv = fsw_command(options.fsw, link.fsw_serial_url)
-        recorder = RunRecorder(out / "run.mcap", run_metadata(profile, options, seed, duration, link, argv))
+        metadata = run_metadata(profile, options, seed, duration, link, argv)
+        analysis = RunAnalysis(scoring_setup(profile, {**metadata["run"], "profile_name": profile.run.name}),
+                               duration, out)
+        recorder = RunRecorder(out / "run.mcap", metadata)
     except BaseException:
         link.close()
         raise
-    session = LinkSession(link, recorder, DownlinkFaults(profile.faults, link.kind, seed), None,
-                          scenario, options.clock, options.ack_timeout_s, options.ready_timeout_s)
+    clock = imu_clock_from_profile(scenario.profile.imu_clock, float(profile.run.start_met))
+    session = LinkSession(link, recorder, DownlinkFaults(profile.faults, link.kind, seed), None, clock,
+                          float(profile.run.start_met), options.clock, options.ack_timeout_s,
+                          options.ready_timeout_s, _window(options, link), analysis.add)
     broken = ""
     with _signals_to(session):
         try:
@@ -134,7 +150,10 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
                 broken = str(err)
         finally:
             broken = _finish(session, recorder, link, broken)
-    return _scored(load_run(recorder.path), profile, out, broken)
+    head = RunReader(recorder.path)
+    info = RecordingInfo(str(recorder.path), head.read_metadata(), head.versions, True)
+    summary, outputs = analysis.finish(recorder.events, info)
+    return _result(summary, out, broken, {"mcap": recorder.path, **outputs})
 
 
 def _start_fsw(argv: list[str], link: HarnessLink, profile: Profile, out: Path,
@@ -148,10 +167,13 @@ def _start_fsw(argv: list[str], link: HarnessLink, profile: Profile, out: Path,
 
 
 def _finish(session: LinkSession, recorder: RunRecorder, link: HarnessLink, broken: str) -> str:
-    """Stop the FSW (by its pid), close recorder and link; a bad exit after STOP breaks the run."""
+    """Write what is still open, stop the FSW (by its pid), close recorder and link; a bad exit
+    after STOP breaks the run."""
     try:
+        session.finish()
         if session.fsw is not None:
             code = session.fsw.stop(grace_s=0.5 if broken else 3.0)
+            recorder.event("fsw_exit", session.met, exit_code=code, peak_rss_kb=session.fsw.peak_rss_kb)
             if not broken and code != 0:
                 broken = f"FSW exited with code {code} after STOP"
                 recorder.event("fsw_crash", session.met, exit_code=code, after_stop=True,
@@ -162,20 +184,14 @@ def _finish(session: LinkSession, recorder: RunRecorder, link: HarnessLink, brok
     return broken
 
 
-def _scored(data, profile: Profile, out: Path, broken: str = "") -> RunResult:
-    """Score, write the reports, and decide the exit code (broken beats failed beats passed)."""
-    summary = score(data, profile.criteria, warmup_s=profile.scoring.warmup_s)
-    outputs = write_reports(data, summary, out)
+def _result(summary: Summary, out: Path, broken: str, outputs: dict[str, Path]) -> RunResult:
+    """Exit code: broken beats failed beats passed."""
     broken = broken or summary.broken or ""
     code = EXIT_BROKEN if broken else (EXIT_PASS if summary.passed else EXIT_FAIL)
-    return RunResult(summary, code, out, broken, {"mcap": Path(data.path), **outputs})
+    return RunResult(summary, code, out, broken, outputs)
 
 
 def rescore(mcap_path: Path, out_dir: Path) -> RunResult:
     """Score a recorded run again from its MCAP alone (profile text from the metadata)."""
-    data = load_run(mcap_path)
-    meta = data.metadata
-    profile = parse_profile(meta["profile_text"], meta.get("profile_path", str(mcap_path)))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return _scored(data, profile, out)
+    summary, outputs = analyse_recording(Path(mcap_path), Path(out_dir))
+    return _result(summary, Path(out_dir), "", outputs)

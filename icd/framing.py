@@ -57,10 +57,14 @@ class Decoder(ABC):
         ids = [-1 if frame.arbitration_id is None else frame.arbitration_id]
         return [(can_id, self._types[can_id].decode(data)) for can_id, data in self.feed_many(ids, [frame.data])]
 
-    @abstractmethod
     def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
         """(CAN id, encoded message) of every message completed by these frames, in order: each
         has passed every check of the framing and its own CRC (icd.bulk decodes them in bulk)."""
+        return [(can_id, message) for _, can_id, message in self.feed_indexed(can_ids, datas)]
+
+    @abstractmethod
+    def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
+        """Like feed_many, each message with the index of the frame (item of datas) that completed it."""
 
     def _checked(self, can_id: int, data: bytes) -> bytes | None:
         """The message of this id in data[:size] if its length and CRC check, else None (counted)."""
@@ -116,15 +120,19 @@ class SerialDecoder(Decoder):
                                        reverse=True)
         self._buffer = b""
 
-    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
-        *chunks, rest = (self._buffer + b"".join(datas)).split(SERIAL_DELIMITER)
-        self._buffer = self._trim(rest)
+    def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
         out = []
-        for chunk in chunks:
-            if chunk:
-                found = self._try(chunk) or self._search(chunk)
-                if found is not None:
-                    out.append(found)
+        for k, data in enumerate(datas):
+            if self._buffer or data[-1:] != SERIAL_DELIMITER or data.count(SERIAL_DELIMITER) != 1:
+                *chunks, rest = (self._buffer + data).split(SERIAL_DELIMITER)
+                self._buffer = self._trim(rest)
+            else:                                   # the usual case: exactly one whole frame
+                chunks = [data[:-1]]
+            for chunk in chunks:
+                if chunk:
+                    found = self._try(chunk) or self._search(chunk)
+                    if found is not None:
+                        out.append((k, *found))
         return out
 
     def _trim(self, rest: bytes) -> bytes:
@@ -175,12 +183,12 @@ class CanFdFraming(Framing):
 
 
 class CanFdDecoder(Decoder):
-    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+    def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
         out = []
-        for can_id, data in zip(can_ids, datas):
+        for k, (can_id, data) in enumerate(zip(can_ids, datas)):
             message = self._checked(can_id, data)
             if message is not None:
-                out.append((can_id, message))
+                out.append((k, can_id, message))
         return out
 
 
@@ -226,9 +234,9 @@ class ClassicCanDecoder(Decoder):
         self._transfers: dict[int, _Transfer] = {}
         self._orphans: dict[int, int] = {}       # per id: counter of a transfer seen without its start
 
-    def feed_many(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, bytes]]:
+    def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
         out = []
-        for can_id, data in zip(can_ids, datas):
+        for k, (can_id, data) in enumerate(zip(can_ids, datas)):
             size = self._sizes.get(can_id)
             if size is None or len(data) != 8:
                 self.corrupted += 1
@@ -243,7 +251,7 @@ class ClassicCanDecoder(Decoder):
             transfer.state = "done"
             message = self._checked(can_id, bytes(transfer.data))
             if message is not None:
-                out.append((can_id, message))
+                out.append((k, can_id, message))
         return out
 
     def _step(self, can_id: int, counter: int, index: int) -> _Transfer | None:

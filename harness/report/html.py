@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import base64
+from dataclasses import dataclass
 from html import escape
 
-from harness.run_data import RunData
 from harness.scoring import Summary
 
 CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1100px}
@@ -38,13 +38,13 @@ def _criteria_table(summary: Summary) -> str:
     return "<table><tr><th>criterion</th><th>value</th><th>limit</th><th>result</th></tr>" + body + "</table>"
 
 
-def _metadata(run: RunData) -> str:
-    meta = {k: v for k, v in run.metadata.items() if k != "profile_text"}
+def _metadata(rec: "RecordingInfo") -> str:
+    meta = {k: v for k, v in rec.metadata.items() if k != "profile_text"}
     parts = ["<h2>Run metadata</h2><table>" + _rows(sorted(meta.items())) + "</table>",
-             "<h3>Versions</h3><table>" + _rows(sorted(run.versions.items())) + "</table>",
-             f"<p>Recording: {escape(run.path)} ({'complete' if run.complete else 'NO FOOTER: cut short'})</p>"]
-    if run.metadata.get("profile_text"):
-        parts.append("<h3>Profile</h3><pre>" + escape(run.metadata["profile_text"]) + "</pre>")
+             "<h3>Versions</h3><table>" + _rows(sorted(rec.versions.items())) + "</table>",
+             f"<p>Recording: {escape(str(rec.path))} ({'complete' if rec.complete else 'NO FOOTER: cut short'})</p>"]
+    if rec.metadata.get("profile_text"):
+        parts.append("<h3>Profile</h3><pre>" + escape(rec.metadata["profile_text"]) + "</pre>")
     return "".join(parts)
 
 
@@ -84,7 +84,16 @@ def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
             f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
 
 
-def render_html(run: RunData, summary: Summary, figures: dict[str, bytes],
+@dataclass
+class RecordingInfo:
+    """What the report says about the recording itself."""
+    path: str
+    metadata: dict[str, str]
+    versions: dict[str, str]
+    complete: bool
+
+
+def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
                 attitude_figures: dict[str, bytes] | None = None) -> str:
     verdict = "BROKEN" if summary.broken else ("PASS" if summary.passed else "FAIL")
     head = (f'<div class="banner {"pass" if summary.passed else "fail"}">{verdict}: '
@@ -99,5 +108,5 @@ def render_html(run: RunData, summary: Summary, figures: dict[str, bytes],
     title = escape(f"HIL run {summary.profile} {verdict}")
     return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
             f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}"
-            f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(run)}"
+            f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(rec)}"
             "</body></html>")

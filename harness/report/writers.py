@@ -1,20 +1,15 @@
-"""Run reports: summary.json (machine), junit.xml (CI), report.html (people; self-contained), and,
-when the FSW published attitude, attitude_series.npz (the per-second joined series of
-harness.attitude_series, which Monte Carlo aggregates without reloading the MCAP)."""
+"""Run reports: summary.json (machine), junit.xml (CI), report.html (people; self-contained)."""
 from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import numpy as np
-
-from harness.attitude_series import AttitudeSeries, load_attitude_series
-from harness.plots import all_figures
-from harness.plots_attitude import attitude_figures
-from harness.report_html import render_html
-from harness.run_data import RunData
-from harness.scoring import Summary, run_start
+from harness.report.collect import FigureData
+from harness.report.figures import all_figures
+from harness.report.figures_attitude import attitude_figures
+from harness.report.html import RecordingInfo, render_html
+from harness.scoring import Summary
 
 SUMMARY_KEYS = ("passed", "profile", "fsw", "link", "clock", "seed", "sim_seconds", "wall_seconds",
                 "criteria", "metrics", "broken")
@@ -58,32 +53,12 @@ def junit_document(suite_name: str, cases: list[tuple[str, str | None]], propert
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
 
-def write_reports(run: RunData, summary: Summary, out_dir: str | Path) -> dict[str, Path]:
+def write_reports(rec: RecordingInfo, summary: Summary, figures: FigureData, out_dir: str | Path) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"summary": out / "summary.json", "junit": out / "junit.xml", "report": out / "report.html"}
     paths["summary"].write_text(summary_json(summary))
     paths["junit"].write_bytes(junit_xml(summary))
-    start = run_start(run)
-    t0 = start + float(summary.metrics.get("warmup_s") or 0.0)
-    series = load_attitude_series(run)
-    att_figures = None
-    if series is not None:
-        paths["attitude_series"] = out / ATTITUDE_SERIES
-        save_series(series, paths["attitude_series"])
-        att_t0 = float(summary.metrics.get("attitude_scored_from_met") or t0)
-        att_figures = attitude_figures(series, start, att_t0)
-    paths["report"].write_text(render_html(run, summary, all_figures(run, start, t0), att_figures))
+    att = attitude_figures(figures) if figures.has_attitude else None
+    paths["report"].write_text(render_html(rec, summary, all_figures(figures), att))
     return paths
-
-
-ATTITUDE_SERIES = "attitude_series.npz"
-
-
-def save_series(series: AttitudeSeries, path: Path) -> None:
-    np.savez_compressed(path, **series.arrays())
-
-
-def load_series(path: str | Path) -> AttitudeSeries:
-    with np.load(path) as data:
-        return AttitudeSeries(**{k: data[k] for k in data.files})

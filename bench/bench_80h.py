@@ -1,0 +1,62 @@
+"""The 80-hour run: profiles/ea_80h.toml (290,000 s) against its first hour, side by side.
+
+For each FSW: `hil run` of 3,600 s and of the whole profile (serial, virtual clock), then
+`hil report` of each recording. Prints wall time, real-time factor, peak RSS of the harness, the
+FSW and `hil report`, their ratio 80 h / 1 h (flat memory: within 1.2), MCAP bytes per simulated
+second, and the verdict. Prints figures; asserts nothing.
+
+    python bench/bench_80h.py [--fsw build49 ...] [--out DIR] [--duration S]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.hil_process import ROOT, mcap_bytes_per_second, run_hil, summary  # noqa: E402
+
+PROFILE = ROOT / "profiles" / "ea_80h.toml"
+
+
+def one(fsw: str, duration: float | None, out: Path) -> dict:
+    args = ["run", str(PROFILE), "--fsw", fsw, "--out", str(out / "run"), "--no-progress"]
+    if duration is not None:
+        args += ["--duration", str(duration)]
+    run = run_hil(*args)
+    report = run_hil("report", str(out / "run" / "run.mcap"), "--out", str(out / "report"))
+    data = summary(out / "run")
+    m = data["metrics"]
+    failed = [c["name"] for c in data["criteria"] if not c["passed"]]
+    return {"sim_s": data["sim_seconds"], "wall_s": run.wall_s, "rtf": m["realtime_factor"], "harness_mb": run.peak_rss_mb,
+            "fsw_mb": m.get("fsw_peak_rss_mb"), "report_mb": report.peak_rss_mb, "report_s": report.wall_s,
+            "mcap_b_s": mcap_bytes_per_second(out / "run"), "code": run.code, "report_code": report.code,
+            "verdict": "PASS" if data["passed"] else f"FAIL {failed}" + (f" broken: {data['broken']}" if data["broken"] else "")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fsw", nargs="+", default=["build49"])
+    parser.add_argument("--duration", type=float, default=None, help="the long run's MET (default: the profile's)")
+    parser.add_argument("--out", type=Path, help="keep the recordings here (default: a temporary folder)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        base = args.out or Path(tmp)
+        for fsw in args.fsw:
+            short = one(fsw, 3600.0, base / f"{fsw}-1h")
+            long = one(fsw, args.duration, base / f"{fsw}-80h")
+            print(f"{fsw}: profiles/ea_80h.toml, serial, virtual clock")
+            print(f"  {'':10s} {'sim s':>8s} {'wall s':>8s} {'x real':>7s} {'harness MB':>10s} {'FSW MB':>7s} "
+                  f"{'report MB':>9s} {'report s':>8s} {'MCAP B/s':>9s}  verdict")
+            for name, r in (("1 h", short), ("whole", long)):
+                print(f"  {name:10s} {r['sim_s']:8.0f} {r['wall_s']:8.1f} {r['rtf']:7.0f} {r['harness_mb']:10.0f} "
+                      f"{r['fsw_mb'] or float('nan'):7.0f} {r['report_mb']:9.0f} {r['report_s']:8.1f} "
+                      f"{r['mcap_b_s']:9.0f}  {r['verdict']} (exit {r['code']}, report exit {r['report_code']})")
+            ratios = {k: long[k] / short[k] for k in ("harness_mb", "fsw_mb", "report_mb") if short[k] and long[k]}
+            print("  peak RSS whole / 1 h: " + ", ".join(f"{k[:-3]} {v:.2f}" for k, v in ratios.items()))
+
+
+if __name__ == "__main__":
+    main()

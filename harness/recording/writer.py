@@ -1,0 +1,253 @@
+"""RunRecorder: one MCAP file per run, written as the major frames (SecondRecords) close.
+
+Records are gathered into batches of up to BATCH_FRAMES consecutive frames (or BATCH_WALL_S of
+wall time, whichever comes first) and each batch is written as one record block per bulk topic
+(harness.recording.blocks: its header says which rows belong to which frame) followed by the
+low-rate JSON rows of its frames, each with its frame's MET second as MCAP `sequence`. Chunks
+end only between batches, at the first after FLUSH_WALL_S of wall time or CHUNK_BYTES of data,
+and are handed to the OS then: a harness killed without close() loses at most about a second of
+wall time (which at any speed above 1x holds more than a second of MET).
+log_time is MET in ns, publish_time wall ns. Metadata records: "run" (the runner's flat
+arguments), "profile" (toml, path, name), "versions".
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from harness.recording.blocks import ENCODING, BlockLayout
+from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, json_safe,
+                                         message_schema, num, object_schema)
+from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, MESSAGE_TOPICS, TRUTH_ATTITUDE, TRUTH_MESSAGES,
+                                      TRUTH_PULLS, TRUTH_SECOND, TRUTH_TRACKERS)
+from harness.recording.batch import RecordBatch
+from harness.recording.reader import Event
+from harness.recording.records import Frames, SecondRecord
+
+LIBRARY = "messenger-hil recorder"
+FLUSH_WALL_S = 1.0
+CHUNK_BYTES = 4 << 20
+BATCH_FRAMES = 32
+BATCH_WALL_S = 0.25
+PROFILE_KEYS = {"profile_text": "toml", "profile_path": "path", "profile_name": "name"}
+
+
+def _ns(seconds: float) -> int:
+    return max(0, int(round(seconds * 1e9)))
+
+
+def _version(dist: str) -> str:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def versions() -> dict[str, str]:
+    return {"python": platform.python_version(), "numpy": _version("numpy"),
+            "python-can": _version("python-can"), "mcap": _version("mcap"),
+            "messenger-hil": _version("messenger-hil")}
+
+
+def _stringify(record: dict) -> dict[str, str]:
+    """MCAP metadata is str -> str: strings stay, anything else is JSON-encoded."""
+    return {str(k): v if isinstance(v, str) else json.dumps(v, default=str) for k, v in record.items()}
+
+
+def metadata_records(metadata: dict) -> dict[str, dict[str, str]]:
+    """Flat run arguments -> "run"; profile_text/_path/_name -> "profile" (toml, path, name);
+    a dict value -> a record of its own name; a Profile object -> "profile"; plus "versions"."""
+    records: dict[str, dict] = {"versions": versions(), "run": {}, "profile": {}}
+    for key, value in metadata.items():
+        if hasattr(value, "source") and hasattr(value, "run"):   # a harness.profile.Profile
+            records["profile"].update(name=value.run.name, path=value.path, toml=value.source)
+        elif isinstance(value, dict):
+            records.setdefault(key, {}).update(value)
+        elif key in PROFILE_KEYS:
+            records["profile"][PROFILE_KEYS[key]] = value
+        else:
+            records["run"][key] = value
+    return {name: _stringify(rec) for name, rec in records.items() if rec}
+
+
+class RunRecorder:
+    """Writes one run: SecondRecords, events and metadata."""
+
+    def __init__(self, path: str | Path, metadata: dict):
+        self.path = Path(path)
+        self._file = open(self.path, "wb")
+        # chunks are cut by flush() between records only (chunk_size never reached)
+        self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=LIBRARY)
+        for name, record in metadata_records(metadata).items():
+            self._writer.add_metadata(name, record)
+        self._channels: dict[str, int] = {}
+        self._encoders: dict[type, MessageEncoder] = {}
+        self._pending_bytes = 0
+        self._last_flush = time.monotonic()
+        self._batch: list[SecondRecord] = []
+        self._batch_started = 0.0
+        self._closed = False
+        self.events: list[Event] = []            # as the reader will read them back
+
+    # --- channels ---------------------------------------------------------------------
+    def _channel(self, topic: str, schema_name: str, schema_encoding: str, schema: Callable[[], bytes],
+                 message_encoding: str) -> int:
+        known = self._channels.get(topic)
+        if known is None:
+            schema_id = self._writer.register_schema(schema_name, schema_encoding, schema())
+            known = self._channels[topic] = self._writer.register_channel(topic, message_encoding, schema_id)
+        return known
+
+    def _add(self, channel: int, log_s: float, data: bytes, sequence: int, wall_ns: int) -> None:
+        self._writer.add_message(channel, _ns(log_s), data, wall_ns, sequence)
+        self._pending_bytes += len(data)
+
+    def _block(self, topic: str, layout: BlockLayout, first: int, counts: list[int], wall_ns: int,
+               records: np.ndarray, data=()) -> None:
+        if len(records):
+            channel = self._channels.get(topic) or self._channel(topic, layout.name, ENCODING, layout.schema, ENCODING)
+            self._add(channel, float(first), layout.encode(first, counts, records, data), first, wall_ns)
+
+    def _json(self, topic: str, title: str, schema, log_s: float, sequence: int, wall_ns: int, row: bytes) -> None:
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channel(topic, title, "jsonschema", schema, "json")
+        self._add(channel, log_s, row, sequence, wall_ns)
+
+    # --- records ------------------------------------------------------------------------
+    def write(self, record: SecondRecord) -> None:
+        """One major frame; written with its batch (at the latest BATCH_WALL_S from now)."""
+        if not self._batch:
+            self._batch_started = time.monotonic()
+        elif record.second != self._batch[-1].second + 1:
+            self._write_batch()
+            self._batch_started = time.monotonic()
+        self._batch.append(record)
+        if len(self._batch) >= BATCH_FRAMES or time.monotonic() - self._batch_started >= BATCH_WALL_S:
+            self._write_batch()
+            self._maybe_flush()
+
+    def _write_batch(self) -> None:
+        if not self._batch:
+            return
+        b, self._batch = RecordBatch(self._batch), []
+        first, wall = b.records[0].second, time.time_ns()
+        per = lambda get: [len(get(r)) for r in b.records]          # noqa: E731  rows per frame
+        if b.truths:
+            self._truth(b, first, wall)
+        for topic, direction in (("/bus/down/frames", "down"), ("/bus/up/frames", "up")):
+            self._frames(topic, [getattr(r, direction) for r in b.records], first, wall)
+        self._block("/bus/imu_pull", BLOCK_TOPICS["/bus/imu_pull"], first, per(lambda r: r.pulls), wall, b.pulls)
+        for name in ("ast1", "ast2"):
+            if any(name in r.trackers for r in b.records):
+                self._block(f"/bus/{name}", BLOCK_TOPICS[f"/bus/{name}"], first,
+                            per(lambda r: r.trackers.get(name, ())), wall, b.trackers(name))
+        self._block("/fsw/sample", BLOCK_TOPICS["/fsw/sample"], first, per(lambda r: r.samples), wall, b.samples)
+        self._block("/run/pacing", BLOCK_TOPICS["/run/pacing"], first, per(lambda r: r.pacing), wall, b.pacing)
+        for r in b.records:
+            if r.truth is not None:
+                self._json(TRUTH_SECOND, "truth.second", lambda: object_schema("truth.second", SECOND_COLS),
+                           float(r.second), r.second, wall, _second_row(r.truth))
+            for topic, met, message in r.messages:
+                self._message(topic, message, met, r.second, wall)
+
+    def _frames(self, topic: str, parts: list[Frames], first: int, wall: int) -> None:
+        frames = Frames.concat(parts)
+        if not len(frames):
+            return
+        rows = np.zeros(len(frames), FRAMES.dtype)
+        rows["can_id"], rows["length"] = frames.can_id, [len(d) for d in frames.data]
+        rows["met"], rows["imu_clock"], rows["wall"], rows["fault"] = (frames.met, frames.imu_clock, frames.wall,
+                                                                      frames.fault)
+        self._block(topic, FRAMES, first, [len(p) for p in parts], wall, rows, frames.data)
+
+    def _message(self, topic: str, message, met: float, seq: int, wall: int) -> None:
+        cls = type(message)
+        encoder = self._encoders.get(cls) or self._encoders.setdefault(cls, MessageEncoder(cls))
+        self._json(topic, cls.NAME, lambda: message_schema(cls), met, seq, wall, encoder.encode(message))
+
+    def _truth(self, b: RecordBatch, first: int, wall: int) -> None:
+        counts = {"pulls": [0] * len(b.records), "msgs": [0] * len(b.records), "trk": [0] * len(b.records),
+                  "att": [0] * len(b.records)}
+        for i, r in enumerate(b.records):
+            if r.truth is not None:
+                t = r.truth
+                counts["pulls"][i], counts["msgs"][i] = len(t.pull_seq), len(t.msg_index)
+                counts["trk"][i], counts["att"][i] = len(t.trk_name), len(t.att_met)
+        pulls = np.zeros(len(b.pull_seq), TRUTH_PULLS.dtype)
+        pulls["pull_seq"], pulls["met"], pulls["index"] = b.pull_seq, b.pull_met, b.pull_index
+        pulls["stale"], pulls["skipped"] = b.pull_stale, b.pull_skipped
+        msgs = np.zeros(len(b.msg_index), TRUTH_MESSAGES.dtype)
+        msgs["index"], msgs["sample_met"], msgs["body_angle"] = b.msg_index, b.msg_sample_met, b.msg_body_angle
+        msgs["imu_clock"] = b.msg_imu_clock
+        for name, field in (("time_tag", "msg_time_tag"), ("put_met", "msg_put_met"), ("read_by", "msg_read_by")):
+            msgs[name] = np.concatenate([np.asarray(getattr(t, field)) for t in b.truths])
+        trk = np.zeros(sum(counts["trk"]), TRUTH_TRACKERS.dtype)
+        if len(trk):
+            trk["tracker"] = [name == "ast2" for t in b.truths for name in t.trk_name]
+            for name, field, width in (("epoch_met", "trk_epoch_met", 0), ("tag_met", "trk_tag_met", 0),
+                                       ("q_true", "trk_q_true", 4), ("valid", "trk_valid", 0)):
+                parts = [np.asarray(getattr(t, field)) for t in b.truths]
+                trk[name] = np.concatenate([p.reshape(-1, width) if width else p for p in parts])
+        att = np.zeros(len(b.att_met), TRUTH_ATTITUDE.dtype)
+        att["met"], att["q"] = b.att_met, b.att_q
+        att["rate"] = np.concatenate([np.asarray(t.att_rate).reshape(-1, 3) for t in b.truths])
+        for topic, layout, rows, key in (("/truth/pull", TRUTH_PULLS, pulls, "pulls"),
+                                         ("/truth/imu_message", TRUTH_MESSAGES, msgs, "msgs"),
+                                         ("/truth/tracker", TRUTH_TRACKERS, trk, "trk"),
+                                         ("/truth/attitude", TRUTH_ATTITUDE, att, "att")):
+            self._block(topic, layout, first, counts[key], wall, rows)
+
+    def event(self, kind: str, met: float, sequence: int = 0, **details) -> None:
+        """A run event (fsw_ready, fsw_crash, link_dead, interrupted, stopped, ...), flushed at once."""
+        row = {"kind": kind, "met": json_safe(float(met)), "details": {k: json_safe(v) for k, v in details.items()}}
+        self.events.append(Event(kind, float(met), json.loads(json.dumps(row["details"], default=str))))
+        self._write_batch()                       # an event follows the frames it comes after
+        self._json(EVENTS, "run.event", lambda: object_schema("event", EVENT_COLS, EVENT_EXTRA), met, sequence,
+                   time.time_ns(), json.dumps(row, default=str).encode())
+        self.flush()
+
+    # --- chunks and end ------------------------------------------------------------------------
+    def _maybe_flush(self) -> None:
+        if self._pending_bytes >= CHUNK_BYTES or time.monotonic() - self._last_flush >= FLUSH_WALL_S:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the batch, close the open chunk and hand it to the OS: what a crash can lose
+        starts after it."""
+        if not self._closed:
+            self._write_batch()
+            self._writer.flush()
+            self._pending_bytes, self._last_flush = 0, time.monotonic()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._write_batch()
+        self._closed = True
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self) -> "RunRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _second_row(t) -> bytes:
+    def vec(name: str, n: int) -> str:
+        values = np.asarray(getattr(t, name, np.full(n, np.nan)), float).reshape(-1)
+        return "[" + ",".join(num(v) for v in values) + "]"
+    return (f'{{"second":{int(t.second)},"messages":{int(t.messages_in_second)},"stale":{int(np.sum(t.pull_stale))},'
+            f'"skipped":{int(np.sum(t.pull_skipped))},"gyro_bias_deg_h":{vec("gyro_bias_deg_h", 4)},'
+            f'"bias_body_deg_h":{vec("bias_body_deg_h", 3)},'
+            f'"ast2_rel_misalignment_arcsec":{vec("ast2_rel_misalignment_arcsec", 3)}}}').encode()

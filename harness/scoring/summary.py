@@ -1,0 +1,85 @@
+"""A scored run: its criteria (pass/fail against the profile's limits), metrics, and whether it broke."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from harness.profile import Criterion
+from harness.recording import Event
+
+BREAKING_EVENTS = ("fsw_crash", "link_dead", "interrupted")
+
+
+@dataclass
+class CriterionResult:
+    name: str
+    value: float | None
+    limit: float
+    passed: bool
+
+
+@dataclass
+class Summary:
+    passed: bool
+    profile: str
+    fsw: str
+    link: str
+    clock: str
+    seed: int | None
+    sim_seconds: float
+    wall_seconds: float | None
+    criteria: list[CriterionResult] = field(default_factory=list)
+    metrics: dict = field(default_factory=dict)
+    broken: str | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-safe (non-finite floats -> None), keys as in summary.json."""
+        return json_safe(asdict(self))
+
+
+def json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def evaluate(criteria: Sequence[Criterion], metrics: dict) -> list[CriterionResult]:
+    results = []
+    for c in criteria:
+        value = metrics.get(c.metric)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            results.append(CriterionResult(c.label, float(value), c.limit, bool(c.passes(value))))
+        else:
+            why = "missing" if value is None else "not a finite number"
+            results.append(CriterionResult(f"{c.label} (metric '{c.metric}' {why})", None, c.limit, False))
+    return results
+
+
+def broken_reason(events: list[Event], complete: bool) -> str | None:
+    """A run is broken when it recorded fsw_crash / link_dead / interrupted, or did not stop cleanly."""
+    for e in events:
+        if e.kind in BREAKING_EVENTS:
+            return describe(e)
+    if not complete:
+        return "incomplete recording: no MCAP footer (the harness was killed?)"
+    if not any(e.kind == "stopped" for e in events):
+        return "incomplete run: no 'stopped' event"
+    return None
+
+
+def describe(e: Event) -> str:
+    if e.kind == "fsw_crash":
+        return f"fsw_crash: exit {e.details.get('exit_code')}"
+    shown = {k: v for k, v in e.details.items() if k != "stderr"}
+    return e.kind + (": " + ", ".join(f"{k} {v}" for k, v in shown.items()) if shown else "")

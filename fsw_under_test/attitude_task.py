@@ -1,19 +1,18 @@
 """The 1 Hz attitude task inside an FSW process: the second's IMU samples and tracker messages in,
 FswAttitude + FswAttitudeCov out (AAS 06-086, "Additional Software Changes for Build 4.9").
 
-The algorithms live in fsw_under_test.attitude; this module only collects one major frame's
-inputs, steps the estimator at Sync and encodes its AttitudeSecond for the wire.
+The algorithms live in fsw_under_test.attitude; this module only steps the estimator on one
+major frame's inputs and encodes its AttitudeSecond for the wire.
 
 Hookup, for any FlightSoftware (build47.py and build49.py do exactly this):
 
     self.attitude = AttitudeTask.build49(params)           # __init__ (or .build47(params))
-    def on_tracker(self, tracker, msg):                   # FlightSoftware hook
-        self.attitude.on_tracker(tracker, msg)
-    # in end_of_second, once the second's tags are known, for each pull's observation:
-    self.attitude.add_sample(obs, tag, rejected)          # build49: new messages only
-    return SecondReport(..., extra=self.attitude.end_of_second(second))
+    # in on_second, once the second's tags are known:
+    extra = self.attitude.step(second, ImuSamples(tags, obs.gyro_angle, obs.gyro_valid, rejected),
+                               tracker_names, trackers)    # build49: new messages only
+    return SecondReport(..., extra=extra)
 
-`tag` is the MET this build assigns to the message's sampling instant (Build 4.9: its 1 Hz
+The tags are the MET this build assigns to each message's sampling instant (Build 4.9: its 1 Hz
 corrected tag; Build 4.7: the MET of the pull). Samples with `rejected` set are dropped by the
 Build 4.9 estimator (the accumulated angles have no gaps) and replaced by tracker rates by the
 Build 4.7 one.
@@ -35,16 +34,15 @@ not a unit quaternion; NaN marks other missing floats. Covariance: attitude rad^
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-from icd.messages import (ATT_RESET, ATT_TRACKER_ONLY, QUATERNION_LSB, FswAttitude, FswAttitudeCov,
-                          Message, TrackerMessage)
-from fsw_under_test.attitude import AttitudeEstimator, AttitudeSecond, EstimatorParams, ImuSample
+from icd.messages import ATT_RESET, ATT_TRACKER_ONLY, QUATERNION_LSB, FswAttitude, FswAttitudeCov, Message
+from fsw_under_test.attitude import AttitudeEstimator, AttitudeSecond, EstimatorParams, ImuSamples
 from fsw_under_test.attitude.build47_flaws import PROCESS_NOISE_FACTOR, Build47Estimator
 from fsw_under_test.attitude.mekf import DEG_H
-from fsw_under_test.imu import PullObservation
 
 U8_MAX = 255
 
@@ -52,9 +50,6 @@ U8_MAX = 255
 @dataclass
 class AttitudeTask:
     estimator: AttitudeEstimator
-    samples: list[ImuSample] = field(default_factory=list)
-    trackers: list[tuple[str, TrackerMessage]] = field(default_factory=list)
-    latest: AttitudeSecond | None = None
 
     @classmethod
     def build49(cls, params: dict) -> "AttitudeTask":
@@ -65,16 +60,9 @@ class AttitudeTask:
         factor = float(params.get("build47_process_noise_factor", PROCESS_NOISE_FACTOR))
         return cls(Build47Estimator(EstimatorParams.from_flight_params(params), noise_factor=factor))
 
-    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
-        self.trackers.append((tracker, msg))
-
-    def add_sample(self, obs: PullObservation, met: float, rejected: bool = False) -> None:
-        self.samples.append(ImuSample(float(met), obs.gyro_angle, obs.gyro_valid, bool(rejected)))
-
-    def end_of_second(self, second: int) -> list[Message]:
-        """Step the filter over the collected second; the two messages to publish."""
-        out = self.estimator.step(second, self.samples, self.trackers)
-        self.samples, self.trackers, self.latest = [], [], out
+    def step(self, second: int, samples: ImuSamples, tracker_names: Sequence[str], trackers: np.ndarray) -> list[Message]:
+        """Step the filter over the second; the two messages to publish."""
+        out = self.estimator.step(second, samples, tracker_names, trackers)
         return list(encode(out, tracker_only=self.estimator.coast is not None))
 
 

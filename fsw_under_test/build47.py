@@ -13,29 +13,34 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-from icd.messages import (SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_REJECTED, SAMPLE_STALE,
-                          SAMPLE_TAG_VALID, FswSample, ImuMessage, ImuPull, TrackerMessage)
+from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_REJECTED, SAMPLE_STALE, SAMPLE_TAG_VALID
+from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, body_rates
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
 from fsw_under_test.runtime import STATUS_IMU_OK, FlightSoftware, SecondReport, fsw_params, main
+from fsw_under_test.samples import body_rates, sample_records
 
 NOMINAL_DT_S = 0.01
 DT_TOLERANCE_S = 0.002     # limit check on the computed dt (rejects 0-tags, passes the .0108 pull)
-NAN3 = (float("nan"),) * 3
 
 
 @dataclass(frozen=True)
-class Row47:
-    """One line of the paper's tables: what G&C computed for one pull."""
-    pull_seq: int
-    tag: float                  # G&C IMU time tag (0 for a stale message)
-    dt: float | None            # G&C computed dt (None on the first row)
-    accepted: bool
-    rate: np.ndarray | None     # body rate, rad/s, or None
-    stale: bool
+class Rows47:
+    """Lines of the paper's tables: what G&C computed for each pull of a second."""
+    pull_seq: np.ndarray
+    tag: np.ndarray             # G&C IMU time tag (0 for a stale message)
+    dt: np.ndarray              # G&C computed dt (NaN on the run's first row)
+    accepted: np.ndarray        # bool
+    rate: np.ndarray            # (n, 3) body rate, rad/s (NaN rows: none)
+    stale: np.ndarray           # bool
+
+    @property
+    def rated(self) -> np.ndarray:
+        return ~np.isnan(self.rate[:, 0])
 
 
 class Build47(FlightSoftware):
@@ -47,52 +52,46 @@ class Build47(FlightSoftware):
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.rejected = 0
-        self.rows: list[Row47] = []          # this second's rows
-        self._prev: tuple[Row47, PullObservation] | None = None
+        self.rows: Rows47 | None = None          # the latest second's rows
+        self._prev: tuple[float, bool, np.ndarray, np.ndarray] | None = None   # tag, accepted, angles, valid
 
-    def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
-        obs = self.unwrapper.observe(pull, imu)
-        self.counter.observe(obs)
-        row = self.process(obs)
-        self.rows.append(row)
-        self.attitude.add_sample(obs, obs.met, rejected=not row.accepted)
+    def on_second(self, second: int, pulls: np.ndarray, trackers: np.ndarray,
+                  tracker_names: Sequence[str]) -> SecondReport:
+        obs = self.unwrapper.observe(pulls)
+        rows = self.rows = self.process(obs)
+        extra = self.attitude.step(second, ImuSamples(obs.met, obs.gyro_angle, obs.gyro_valid, ~rows.accepted),
+                                   tracker_names, trackers)
+        return SecondReport(samples=self.samples(rows), messages=self.counter.end_second(second, obs),
+                            status=STATUS_IMU_OK if rows.rated.any() else 0, stale=self.unwrapper.stale,
+                            skipped=0, rejected=self.rejected, extra=extra)
 
-    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
-        self.attitude.on_tracker(tracker, msg)
-
-    def process(self, obs: PullObservation) -> Row47:
-        stale = not obs.is_new
-        tag = 0.0 if stale else obs.met
-        dt = None if self._prev is None else tag - self._prev[0].tag
-        accepted = dt is None or abs(dt - NOMINAL_DT_S) <= self.tolerance
-        rate = None
-        if accepted and self._prev is not None and self._prev[0].accepted:
-            prev_obs = self._prev[1]
-            rate = body_rates(obs.gyro_angle - prev_obs.gyro_angle, NOMINAL_DT_S,
-                              obs.gyro_valid & prev_obs.gyro_valid)[0]
-            rate = None if np.isnan(rate[0]) else rate
-        row = Row47(obs.pull_seq, tag, dt, accepted, rate, stale)
-        self.rejected += not accepted
-        self._prev = (row, obs)
-        return row
-
-    def end_of_second(self, second: int) -> SecondReport:
-        samples = [self._sample(row) for row in self.rows]
-        any_rate = any(row.rate is not None for row in self.rows)
-        self.rows = []
-        return SecondReport(samples=samples, messages=self.counter.end_second(second),
-                            status=STATUS_IMU_OK if any_rate else 0, stale=self.unwrapper.stale,
-                            skipped=0, rejected=self.rejected, extra=self.attitude.end_of_second(second))
+    def process(self, obs: Observations) -> Rows47:
+        """The tables' rows of a second's observations (the previous row carried across seconds)."""
+        stale = ~obs.is_new
+        tag = np.where(stale, 0.0, obs.met)
+        if not len(obs):
+            return Rows47(obs.pull_seq, tag, tag, stale, np.zeros((0, 3)), stale)
+        if self._prev is None:                   # the run's first row: no dt (NaN), so accepted; no rate
+            self._prev = (np.nan, False, obs.gyro_angle[0], obs.gyro_valid[0])
+        p_tag, p_accepted, p_angle, p_valid = self._prev
+        dt = tag - np.concatenate([[p_tag], tag[:-1]])
+        accepted = np.isnan(dt) | (np.abs(dt - NOMINAL_DT_S) <= self.tolerance)
+        both = accepted & np.concatenate([[p_accepted], accepted[:-1]])
+        d_angle = obs.gyro_angle - np.vstack([p_angle, obs.gyro_angle[:-1]])
+        valid = obs.gyro_valid & np.vstack([p_valid, obs.gyro_valid[:-1]])
+        rate = np.full((len(obs), 3), np.nan)
+        if both.any():
+            rate[both] = body_rates(d_angle[both], NOMINAL_DT_S, valid[both])
+        self.rejected += int(np.count_nonzero(~accepted))
+        self._prev = (float(tag[-1]), bool(accepted[-1]), obs.gyro_angle[-1], obs.gyro_valid[-1])
+        return Rows47(obs.pull_seq, tag, dt, accepted, rate, stale)
 
     @staticmethod
-    def _sample(row: Row47) -> FswSample:
-        flags = (SAMPLE_STALE if row.stale else SAMPLE_NEW) | (0 if row.accepted else SAMPLE_REJECTED)
-        flags |= SAMPLE_TAG_VALID if row.tag != 0.0 else 0
-        if row.rate is not None:
-            flags |= SAMPLE_RATE_VALID
-        rate = NAN3 if row.rate is None else tuple(float(x) for x in row.rate)
-        dt = NOMINAL_DT_S if row.rate is not None else float("nan")
-        return FswSample(pull_seq=row.pull_seq, flags=flags, n_skipped=0, time_tag=row.tag, dt=dt, rate=rate)
+    def samples(rows: Rows47) -> np.ndarray:
+        rated = rows.rated
+        flags = np.where(rows.stale, SAMPLE_STALE, SAMPLE_NEW) | np.where(rows.accepted, 0, SAMPLE_REJECTED) \
+            | np.where(rows.tag != 0.0, SAMPLE_TAG_VALID, 0) | np.where(rated, SAMPLE_RATE_VALID, 0)
+        return sample_records(rows.pull_seq, flags, 0, rows.tag, np.where(rated, NOMINAL_DT_S, np.nan), rows.rate)
 
 
 def from_params(params: dict) -> Build47:

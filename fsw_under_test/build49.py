@@ -3,7 +3,8 @@
 50 Hz path: dt from the IMU time tags (rollover handled), rate = dTheta / dt; stale pulls are
 ignored, never rejected, and the accumulated angles have no gaps (a skip's dTheta spans 20 ms).
 
-The bench publishes at Sync, so the 50 Hz rates are computed in one batch per second.
+The bench publishes at Sync, so the 50 Hz rates are computed in one batch per second
+(fsw_under_test.samples).
 
 1 Hz path: absolute tags in the spacecraft frame (DriftModel below): a 99-message
 second after a long run of 100s (101 for a fast IMU) marks a burst start, where the put instants
@@ -19,14 +20,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
-from icd.messages import IMU_NOMINAL_LATENCY_S, ImuMessage, ImuPull, TrackerMessage
+from icd.messages import IMU_NOMINAL_LATENCY_S
+from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation, SecondPulls, count_based_sample
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
+from fsw_under_test.samples import CountRates, count_based_samples
 
 MESSAGES_PER_S = 100
 MESSAGE_PERIOD_S = 0.01
@@ -97,7 +101,7 @@ class DriftModel:
     def known(self) -> bool:
         return bool(self.periods)
 
-    def offset(self, met: float) -> float:
+    def offset(self, met: float | np.ndarray) -> float | np.ndarray:
         """Eq. (1), sign corrected: the put offset interpolated from the last burst start."""
         anchor = self.starts[-1]
         return anchor.offset + self.drift_rate * (met - anchor.met)
@@ -113,42 +117,38 @@ class Build49(FlightSoftware):
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.model = DriftModel(min_clean_run=min_clean_run_s)
-        self.pulls = SecondPulls()
-        self._first_tag: dict[float, float] = {}     # IMU time -> mid-window tag when first read
+        self.rates = CountRates()
+        self._first_tag = math.nan           # mid-window tag of the message last read new
 
-    def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
-        obs = self.unwrapper.observe(pull, imu)
-        self.counter.observe(obs)
-        self.pulls.add(obs)
-
-    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
-        self.attitude.on_tracker(tracker, msg)
-
-    def end_of_second(self, second: int) -> SecondReport:
-        messages = self.counter.end_second(second)
+    def on_second(self, second: int, pulls: np.ndarray, trackers: np.ndarray,
+                  tracker_names: Sequence[str]) -> SecondReport:
+        obs = self.unwrapper.observe(pulls)
+        messages = self.counter.end_second(second, obs)
         aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
         if self.counter.exact:      # a count guessed across a lost pull must not start a burst
-            self.model.end_second(second, messages, self.pulls.observations[-1].imu_time)
-        rates, dts = self.pulls.rates()
-        samples = [count_based_sample(obs, rate, dt, self.sampling_tag(obs))
-                   for obs, rate, dt in zip(self.pulls.observations, rates, dts)]
-        for obs, sample in zip(self.pulls.observations, samples):
-            if obs.is_new:
-                self.attitude.add_sample(obs, sample.time_tag)
+            self.model.end_second(second, messages, float(obs.imu_time[-1]))
+        rates, dts = self.rates.rates(obs)
+        tags = self.sampling_tags(obs)
+        new = obs.is_new
+        extra = self.attitude.step(second, ImuSamples(tags[new], obs.gyro_angle[new], obs.gyro_valid[new],
+                                                      np.zeros(int(new.sum()), bool)), tracker_names, trackers)
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if self.model.known else 0) | (STATUS_ALIGNED if aligned else 0)
-        self.pulls.clear()
-        return SecondReport(samples=samples, messages=messages, status=status, stale=self.unwrapper.stale,
-                            skipped=self.unwrapper.skipped, rejected=0, drift_ppm=self.model.drift_ppm,
-                            drift_period=self.model.drift_period, extra=self.attitude.end_of_second(second))
+        return SecondReport(samples=count_based_samples(obs, rates, dts, tags), messages=messages, status=status,
+                            stale=self.unwrapper.stale, skipped=self.unwrapper.skipped, rejected=0,
+                            drift_ppm=self.model.drift_ppm, drift_period=self.model.drift_period, extra=extra)
 
-    def sampling_tag(self, obs: PullObservation) -> float:
-        """MET of the sampling instant of the message this pull read."""
+    def sampling_tags(self, obs: Observations) -> np.ndarray:
+        """MET of the sampling instant of the message each pull read: from the drift model once
+        known, else mid-window of the pull that first read it (a stale pull repeats that tag)."""
         if self.model.known:
             return obs.imu_time + self.model.offset(obs.met) - self.latency
-        if obs.is_new or obs.imu_time not in self._first_tag:
-            self._first_tag = {obs.imu_time: obs.met - MESSAGE_PERIOD_S / 2 - self.latency}
-        return self._first_tag[obs.imu_time]
+        first = np.where(obs.is_new, obs.met - MESSAGE_PERIOD_S / 2 - self.latency, np.nan)
+        latest_new = np.maximum.accumulate(np.where(obs.is_new, np.arange(len(obs)), -1))
+        tags = np.where(latest_new >= 0, first[np.maximum(latest_new, 0)], self._first_tag)
+        if len(obs) and latest_new[-1] >= 0:
+            self._first_tag = float(first[latest_new[-1]])
+        return tags
 
 
 def from_params(params: dict) -> Build49:

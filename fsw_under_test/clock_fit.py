@@ -73,11 +73,12 @@ class ConstraintBuffer:
         self.size = 0
         self._next = 0
 
-    def add(self, u: float, lo: float, hi: float, met: float) -> None:
-        i = self._next
-        self.u[i], self.lo[i], self.hi[i], self.met[i] = u, lo, hi, met
-        self._next = (i + 1) % len(self.u)
-        self.size = min(self.size + 1, len(self.u))
+    def add(self, u, lo, hi, met) -> None:
+        """One constraint, or arrays of them in order (the oldest overwritten when full)."""
+        at = (self._next + np.arange(np.size(u))) % len(self.u)
+        self.u[at], self.lo[at], self.hi[at], self.met[at] = u, lo, hi, met
+        self._next = (self._next + len(at)) % len(self.u)
+        self.size = min(self.size + len(at), len(self.u))
 
     def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         keep = self.met[:self.size] >= since_met
@@ -126,38 +127,52 @@ class WindowBracketFit:
         self._tightest: list = [math.inf, None, -math.inf, None]   # slack_hi, row, slack_lo, row
 
     # --- per pull ----------------------------------------------------------------------
-    def observe(self, pull_met: float, tau: float, is_new: bool, n_skipped: int = 0) -> None:
-        """One pull: its MET, the IMU time of the message it read, new or stale, skips."""
+    def observe(self, pull_met: np.ndarray, tau: np.ndarray, is_new: np.ndarray, n_skipped: np.ndarray) -> None:
+        """Pulls in order (a second's): their MET, the IMU time of the message each read, new or
+        stale, skips. Each message newer than any before is bracketed by its pull and the one
+        before; the messages it skipped share that window."""
+        if not len(pull_met):
+            return
         if self.anchor is None:
-            self.anchor = (tau, pull_met - self.cfg.latency_s - MINOR_FRAME_S / 2)
+            self.anchor = (float(tau[0]), float(pull_met[0]) - self.cfg.latency_s - MINOR_FRAME_S / 2)
             self.u_ref = 0.0
-        if is_new and (self._last_tau is None or tau > self._last_tau):
-            first = n_skipped if self._last_tau is None else round((tau - self._last_tau) / MESSAGE_PERIOD_S) - 1
-            for j in range(max(first, 0), -1, -1):
-                self._bracket(tau - j * MESSAGE_PERIOD_S, self._lower_met, pull_met)
-            self._last_tau = tau
-        self._lower_met = pull_met
-        self._last_met = pull_met
+        last = -math.inf if self._last_tau is None else self._last_tau
+        newest = np.maximum.accumulate(np.concatenate([[last], np.where(is_new, tau, -math.inf)]))
+        before = newest[:-1]                                  # newest message before each pull
+        rows = np.flatnonzero(is_new & (tau > before))
+        first = np.where(np.isinf(before[rows]), n_skipped[rows], np.round((tau[rows] - before[rows]) / MESSAGE_PERIOD_S) - 1)
+        spans = np.maximum(first, 0).astype(np.int64) + 1     # messages bracketed by each pull
+        lower = np.concatenate([[math.nan if self._lower_met is None else self._lower_met], pull_met[:-1]])
+        at = np.repeat(rows, spans)
+        j = np.repeat(np.cumsum(spans), spans) - np.arange(len(at)) - 1   # spans-1 down to 0 per pull
+        self._bracket(tau[at] - j * MESSAGE_PERIOD_S, lower[at], pull_met[at])
+        if np.isfinite(newest[-1]):
+            self._last_tau = float(newest[-1])
+        self._lower_met = self._last_met = float(pull_met[-1])
 
-    def _bracket(self, tau: float, lower_met: float | None, upper_met: float) -> None:
+    def _bracket(self, tau: np.ndarray, lower_met: np.ndarray, upper_met: np.ndarray) -> None:
         tau_a, met_a = self.anchor
         u = tau - tau_a
         base = met_a + u + self.cfg.latency_s
         half = self.cfg.met_resolution_s / 2
         hi = upper_met - base + half
-        lo = hi - 1.0 if lower_met is None else lower_met - base - half
-        row = (u, lo, hi, upper_met)
+        lo = np.where(np.isnan(lower_met), hi - 1.0, lower_met - base - half)
         pred = self._delta(u)
-        if hi - pred < self._margin + 5 * self.delay_mean_s or lo - pred > -self._margin:
-            self.buffer.add(*row)
-            self._fresh += 1
-            return
+        near = (hi - pred < self._margin + 5 * self.delay_mean_s) | (lo - pred > -self._margin)
+        self.buffer.add(u[near], lo[near], hi[near], upper_met[near])
+        self._fresh += int(np.count_nonzero(near))
         # Far from binding under the current estimate; the tightest of each second is kept
         # anyway, so a wrong estimate (start-up) cannot discard the constraints that correct it.
-        if hi - pred < self._tightest[0]:
-            self._tightest[0], self._tightest[1] = hi - pred, row
-        if lo - pred > self._tightest[2]:
-            self._tightest[2], self._tightest[3] = lo - pred, row
+        far = np.flatnonzero(~near)
+        if not len(far):
+            return
+        slack_hi, slack_lo = (hi - pred)[far], (lo - pred)[far]
+        i, k = int(np.argmin(slack_hi)), int(np.argmax(slack_lo))   # the first of equals, as in order
+        row = lambda n: (float(u[far[n]]), float(lo[far[n]]), float(hi[far[n]]), float(upper_met[far[n]]))
+        if slack_hi[i] < self._tightest[0]:
+            self._tightest[0], self._tightest[1] = float(slack_hi[i]), row(i)
+        if slack_lo[k] > self._tightest[2]:
+            self._tightest[2], self._tightest[3] = float(slack_lo[k]), row(k)
 
     # --- per second ----------------------------------------------------------------------
     def update(self) -> None:

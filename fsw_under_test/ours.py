@@ -12,15 +12,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Sequence
 
 import numpy as np
 
-from icd.messages import ImuMessage, ImuPull, TrackerMessage
+from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, SecondPulls, count_based_sample
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
+from fsw_under_test.samples import CountRates, count_based_samples
 
 MESSAGES_PER_S = 100
 
@@ -32,39 +34,28 @@ class Ours(FlightSoftware):
         self.unwrapper = ImuUnwrapper()
         self.counter = MessageCounter()
         self.fit = WindowBracketFit(config)
-        self.pulls = SecondPulls()
+        self.rates = CountRates()
         self.attitude = attitude or AttitudeTask.build49({})
 
-    def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None:
-        obs = self.unwrapper.observe(pull, imu)
-        self.counter.observe(obs)
+    def on_second(self, second: int, pulls: np.ndarray, trackers: np.ndarray,
+                  tracker_names: Sequence[str]) -> SecondReport:
+        obs = self.unwrapper.observe(pulls)
+        messages = self.counter.end_second(second, obs)
         self.fit.observe(obs.met, obs.imu_time, obs.is_new, obs.n_skipped)
-        self.pulls.add(obs)
-
-    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
-        self.attitude.on_tracker(tracker, msg)
-
-    def end_of_second(self, second: int) -> SecondReport:
-        messages = self.counter.end_second(second)
         self.fit.update()
-        observations = self.pulls.observations
-        rates, dts = self.pulls.rates()
-        tags = np.atleast_1d(self.fit.met_of(np.array([obs.imu_time for obs in observations])))
-        samples = [count_based_sample(obs, rate, dt, float(tag))
-                   for obs, rate, dt, tag in zip(observations, rates, dts, tags)]
-        for obs, tag in zip(observations, tags):
-            if obs.is_new:
-                self.attitude.add_sample(obs, float(tag))
+        rates, dts = self.rates.rates(obs)
+        tags = np.atleast_1d(self.fit.met_of(obs.imu_time))
+        new = obs.is_new
+        extra = self.attitude.step(second, ImuSamples(tags[new], obs.gyro_angle[new], obs.gyro_valid[new],
+                                                      np.zeros(int(new.sum()), bool)), tracker_names, trackers)
         calibrated = self.fit.calibrated
         aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if calibrated else 0) | (STATUS_ALIGNED if aligned else 0)
-        self.pulls.clear()
-        return SecondReport(samples=samples, messages=messages, status=status, stale=self.unwrapper.stale,
-                            skipped=self.unwrapper.skipped, rejected=0,
+        return SecondReport(samples=count_based_samples(obs, rates, dts, tags), messages=messages, status=status,
+                            stale=self.unwrapper.stale, skipped=self.unwrapper.skipped, rejected=0,
                             drift_ppm=self.fit.rate_error_ppm if calibrated else math.nan,
-                            drift_period=self.fit.drift_period_s if calibrated else math.nan,
-                            extra=self.attitude.end_of_second(second))
+                            drift_period=self.fit.drift_period_s if calibrated else math.nan, extra=extra)
 
 
 def config_from_params(params: dict) -> FitConfig:

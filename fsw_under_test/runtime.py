@@ -2,9 +2,10 @@
 
 Hello + Ack(READY), then per major frame: pulls and tracker messages in, Sync(n) out as the
 second's FswSamples, FswSecond(n), the build's extra messages (the 1 Hz attitude task's
-FswAttitude and FswAttitudeCov) and Ack(n); Stop(n) -> Ack(n), exit 0. The runtime also does
-the link bookkeeping every build shares: duplicates dropped, sequence gaps and failed checks
-counted. A link silent for SILENCE_LIMIT_S ends the process with a non-zero status.
+FswAttitude and FswAttitudeCov) and Ack(n), all in one send; Stop(n) -> Ack(n), exit 0. The
+link may deliver several seconds at once: each is processed, in order, at its Sync. The runtime
+also does the link bookkeeping every build shares (fsw_under_test.link). A link silent for
+SILENCE_LIMIT_S ends the process with a non-zero status.
 """
 from __future__ import annotations
 
@@ -15,14 +16,20 @@ import sys
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Sequence
 
-from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, CorruptMessage, FswSample, FswSecond,
-                          Hello, ImuMessage, ImuPull, Message, Stop, Sync, TrackerMessage)
+import numpy as np
+
+from fsw_under_test.link import LinkBook
+from icd.bulk import crc_fill, decode_records, encode_records
+from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, FswSecond, Hello, ImuPull, Message,
+                          Stop, Sync, TrackerMessage)
 from icd.transport import Endpoint, open_endpoint_from_env
 
 SILENCE_LIMIT_S = 30.0
 POLL_S = 0.5
 TRACKER_BY_ID = {can_id: name for name, can_id in TRACKER_CAN_IDS.items()}
+TRACKER_IDS = frozenset(TRACKER_BY_ID)
 
 # FswSecond.status bits of the bench's builds (docs/ICD.md describes them for foreign FSWs)
 STATUS_IMU_OK = 0x01        # at least one body rate computed this second
@@ -32,7 +39,7 @@ STATUS_ALIGNED = 0x04       # this second counted 99 or 101 messages: clock fram
 
 @dataclass
 class SecondReport:
-    samples: list[FswSample]
+    samples: np.ndarray       # FswSample records (icd.bulk), one per pull; the runtime sets the CRCs
     messages: int
     status: int
     stale: int
@@ -47,13 +54,10 @@ class FlightSoftware(ABC):
     name: str = "fsw"
 
     @abstractmethod
-    def on_pull(self, pull: ImuPull, imu: ImuMessage) -> None: ...
-
-    def on_tracker(self, tracker: str, msg: TrackerMessage) -> None:
-        """'ast1' / 'ast2'; builds without an attitude filter ignore trackers."""
-
-    @abstractmethod
-    def end_of_second(self, second: int) -> SecondReport: ...
+    def on_second(self, second: int, pulls: np.ndarray, trackers: np.ndarray,
+                  tracker_names: Sequence[str]) -> SecondReport:
+        """One major frame: its ImuPull records (bus order, duplicates dropped, embedded S-SIRU
+        messages checked) and its TrackerMessage records with the name ("ast1"/"ast2") of each."""
 
 
 def fsw_params(env=os.environ) -> dict:
@@ -65,84 +69,47 @@ def fsw_params(env=os.environ) -> dict:
     return params
 
 
-@dataclass
-class LinkBook:
-    """Sequence bookkeeping: duplicates dropped, gaps counted as lost frames."""
-    last_pull_seq: int | None = None
-    last_tracker_seq: dict[str, int] = field(default_factory=dict)
-    lost: int = 0
-    embedded_corrupt: int = 0
-
-    def accept_pull(self, pull_seq: int) -> bool:
-        last = self.last_pull_seq
-        if last is not None and pull_seq <= last:
-            return False                      # a duplicate (or a late copy): already processed
-        if last is not None:
-            self.lost += pull_seq - last - 1
-        self.last_pull_seq = pull_seq
-        return True
-
-    def accept_tracker(self, tracker: str, seq: int) -> bool:
-        last = self.last_tracker_seq.get(tracker)
-        if last is not None and seq == last:
-            return False
-        if last is not None:
-            self.lost += (seq - last - 1) % 256
-        self.last_tracker_seq[tracker] = seq
-        return True
-
-
 class Runtime:
-    """Dispatches received messages to the FSW and publishes its reports."""
+    """Collects each major frame's messages, hands them to the FSW at Sync and publishes its report."""
 
     def __init__(self, fsw: FlightSoftware, endpoint: Endpoint):
         self.fsw, self.endpoint = fsw, endpoint
         self.book = LinkBook()
+        self._pulls: list[bytes] = []
+        self._trackers: list[tuple[int, bytes]] = []
 
     def start(self) -> None:
-        self.endpoint.send(Hello(self.fsw.name.encode("ascii")[:24]))
-        self.endpoint.send(Ack(READY_SECOND))
+        self.endpoint.send_many([Hello.CAN_ID, Ack.CAN_ID],
+                                [Hello(self.fsw.name.encode("ascii")[:24]).encode(), Ack(READY_SECOND).encode()])
 
-    def handle(self, can_id: int, msg: Message) -> bool:
-        """Process one message; True when the run is over (Stop)."""
-        if isinstance(msg, ImuPull):
-            self._pull(msg)
-        elif isinstance(msg, TrackerMessage):
-            self._tracker(can_id, msg)
-        elif isinstance(msg, Sync):
-            self._publish(msg.second)
-        elif isinstance(msg, Stop):
-            self.endpoint.send(Ack(msg.second))
-            return True
+    def handle_many(self, received: Sequence[tuple[int, bytes]]) -> bool:
+        """Process checked messages (CAN id, bytes) in order; True when the run is over (Stop)."""
+        for can_id, data in received:
+            if can_id == ImuPull.CAN_ID:
+                self._pulls.append(data)
+            elif can_id in TRACKER_IDS:
+                self._trackers.append((can_id, data))
+            elif can_id == Sync.CAN_ID:
+                self._second(Sync.decode(data).second)
+            elif can_id == Stop.CAN_ID:
+                self.endpoint.send_many([Ack.CAN_ID], [Ack(Stop.decode(data).second).encode()])
+                return True
         return False
 
-    def _pull(self, pull: ImuPull) -> None:
-        if not self.book.accept_pull(pull.pull_seq):
-            return
-        try:
-            imu = pull.imu_message
-        except CorruptMessage:
-            self.book.embedded_corrupt += 1
-            return
-        self.fsw.on_pull(pull, imu)
-
-    def _tracker(self, can_id: int, msg: TrackerMessage) -> None:
-        tracker = TRACKER_BY_ID.get(can_id)
-        if tracker is not None and self.book.accept_tracker(tracker, msg.seq):
-            self.fsw.on_tracker(tracker, msg)
-
-    def _publish(self, second: int) -> None:
-        report = self.fsw.end_of_second(second)
-        for sample in report.samples:
-            self.endpoint.send(sample)
-        self.endpoint.send(FswSecond(
-            second=second, messages=min(max(report.messages, 0), 255), status=report.status,
-            stale=report.stale, skipped=report.skipped, rejected=report.rejected,
-            frames_corrupted=self.endpoint.corrupted + self.book.embedded_corrupt,
-            frames_lost=self.book.lost, drift_ppm=report.drift_ppm, drift_period=report.drift_period))
-        for msg in report.extra:
-            self.endpoint.send(msg)
-        self.endpoint.send(Ack(second))
+    def _second(self, second: int) -> None:
+        pulls = self.book.pulls(self._pulls)
+        ids = np.array([can_id for can_id, _ in self._trackers], int)
+        trackers = decode_records(TrackerMessage, [data for _, data in self._trackers])
+        keep = self.book.trackers(ids, trackers["seq"])
+        self._pulls, self._trackers = [], []
+        report = self.fsw.on_second(second, pulls, trackers[keep], [TRACKER_BY_ID[i] for i in ids[keep].tolist()])
+        status = FswSecond(second=second, messages=min(max(report.messages, 0), 255), status=report.status,
+                           stale=report.stale, skipped=report.skipped, rejected=report.rejected,
+                           frames_corrupted=self.endpoint.corrupted + self.book.embedded_corrupt,
+                           frames_lost=self.book.lost, drift_ppm=report.drift_ppm, drift_period=report.drift_period)
+        tail = [status, *report.extra, Ack(second)]
+        self.endpoint.send_many([FswSample.CAN_ID] * len(report.samples) + [m.CAN_ID for m in tail],
+                                encode_records(crc_fill(report.samples)) + [m.encode() for m in tail])
 
 
 def serve(fsw: FlightSoftware, endpoint: Endpoint | None = None) -> int:
@@ -155,16 +122,15 @@ def serve(fsw: FlightSoftware, endpoint: Endpoint | None = None) -> int:
     last_heard = time.monotonic()
     try:
         while True:
-            received = endpoint.recv_tagged(min(POLL_S, silence_limit))
+            received = endpoint.recv_many(min(POLL_S, silence_limit))
             now = time.monotonic()
             if received:
                 last_heard = now
             elif now - last_heard > silence_limit:
                 print(f"{fsw.name}: link silent for {silence_limit:g} s, giving up", file=sys.stderr)
                 return 2
-            for can_id, msg in received:
-                if runtime.handle(can_id, msg):
-                    return 0
+            if runtime.handle_many(received):
+                return 0
     finally:
         endpoint.close()
 

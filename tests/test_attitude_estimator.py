@@ -17,11 +17,13 @@ from scipy.stats import chi2
 from devices.gyro_model import misaligned_axes
 from harness.profile import parse_profile
 from harness.scenario import Scenario
-from icd.messages import GYRO_LSB_RAD, GYRO_VALID_BITS, QUATERNION_LSB, ImuPull
-from fsw_under_test.attitude import AttitudeEstimator, EstimatorParams, ImuSample, Status
+from fsw_inputs import frame_inputs
+from icd.bulk import from_record, to_records
+from icd.messages import GYRO_LSB_RAD, GYRO_VALID_BITS, QUATERNION_LSB, TrackerMessage
+from fsw_under_test.attitude import AttitudeEstimator, EstimatorParams, ImuSamples, Status
 from fsw_under_test.attitude.build47_flaws import Build47Estimator
 from fsw_under_test.attitude.gyro_rates import GyroCalibration
-from fsw_under_test.attitude.tracker_meas import TrackerParams
+from fsw_under_test.attitude.tracker_meas import Measurements, TrackerParams
 
 ARCSEC = np.pi / 648_000
 START = 10_000
@@ -46,24 +48,32 @@ class Feeder:
     def __init__(self) -> None:
         self.last_index, self.raw, self.counts = None, None, None
 
-    def second(self, frame):
-        t, samples, trackers, k = frame.truth, [], [], 0
-        for ev in frame.events:
-            if not isinstance(ev.message, ImuPull):
-                trackers.append((ev.tracker, ev.message))
-                continue
-            idx, k = int(t.pull_index[k]), k + 1
+    def second(self, frame) -> tuple[ImuSamples, list]:
+        """(samples, [(tracker name, TrackerMessage)]) of one major frame."""
+        t, samples = frame.truth, []
+        pulls, records, names = frame_inputs(frame)
+        trackers = [(name, from_record(TrackerMessage, r)) for name, r in zip(names, records)]
+        for k, pull in enumerate(pulls):
+            idx = int(t.pull_index[k])
             if idx == self.last_index:
                 continue                                     # stale pull
-            imu = ev.message.imu_message
-            raw = np.array(imu.gyro, np.int64)
+            imu = pull["imu"]
+            raw = imu["gyro"].astype(np.int64)
             step = (raw - self.raw + 32768) % 65536 - 32768 if self.raw is not None else 0
             self.counts = raw.astype(float) if self.raw is None else self.counts + step
             self.raw, self.last_index = raw, idx
             met = float(t.msg_sample_met[t.msg_index == idx][0])
-            valid = np.array([bool(imu.status & b) for b in GYRO_VALID_BITS])
-            samples.append(ImuSample(met, self.counts * GYRO_LSB_RAD, valid))
-        return samples, trackers
+            valid = np.array([bool(imu["status"] & b) for b in GYRO_VALID_BITS])
+            samples.append((met, self.counts * GYRO_LSB_RAD, valid))
+        return samples_of(samples), trackers
+
+
+def samples_of(rows: list[tuple]) -> ImuSamples:
+    """ImuSamples of (met, gyro angles, gyro valid) rows, none rejected."""
+    if not rows:
+        return ImuSamples.empty()
+    met, angle, valid = zip(*rows)
+    return ImuSamples(np.array(met), np.array(angle), np.array(valid), np.zeros(len(rows), bool))
 
 
 def run(prof, est, seconds, mutate=None, on_second=None):
@@ -76,7 +86,8 @@ def run(prof, est, seconds, mutate=None, on_second=None):
         samples, trackers = feeder.second(frame)
         if mutate:
             samples, trackers = mutate(i, samples, trackers)
-        outs.append(est.step(frame.second, samples, trackers))
+        names = [name for name, _ in trackers]
+        outs.append(est.step(frame.second, samples, names, to_records(TrackerMessage, [m for _, m in trackers])))
         truths.append(frame.truth)
     return outs, truths
 
@@ -200,7 +211,7 @@ def test_tracker_only_mode_during_a_gyro_data_outage_and_back():
     prof = profile()
 
     def mutate(i, samples, trackers):
-        return ([] if 100 <= i < 130 else samples), trackers
+        return (ImuSamples.empty() if 100 <= i < 130 else samples), trackers
 
     outs, truths = run(prof, AttitudeEstimator(params_for(prof)), 200, mutate)
     assert [o.status for o in outs[100:130]] == [Status.TRACKER_ONLY] * 30
@@ -311,14 +322,15 @@ def test_a_zero_variance_measurement_cannot_initialise_the_filter():
 def test_build47_substituted_rate_is_a_one_second_least_squares_fit_with_its_covariance():
     """Quaternions 0.1 s apart over the last second, 41" noise: the slope's spread matches its reported covariance,
     the closed form sigma sqrt(12 / (n (n^2 - 1))) / dt (a two-point difference would be 5x worse)."""
-    from fsw_under_test.attitude.tracker_meas import TrackerMeasurement
     rng, rate, sigma = np.random.default_rng(3), np.array([0.0, 5e-4, 0.0]), 41.0 * ARCSEC
     r = np.eye(3) * sigma ** 2
     fits = []
     for _ in range(400):
-        ms = [TrackerMeasurement("ast1", 0.1 * k, True, q := Rotation.from_rotvec(rate * 0.1 * k + rng.normal(0, sigma, 3)),
-                                 q, r, np.full(3, sigma ** 2)) for k in range(12)]
-        fits.append(Build47Estimator._tracker_rate_at(ms, 1.15))
+        q = Rotation.from_rotvec([rate * 0.1 * k + rng.normal(0, sigma, 3) for k in range(12)]).as_quat()
+        ms = Measurements(np.array(["ast1"] * 12), 0.1 * np.arange(12), q, q, np.tile(r, (12, 1, 1)),
+                          np.full((12, 3), sigma ** 2))
+        fit_rate, fit_cov = Build47Estimator.tracker_rates_at(ms, np.array([1.15]))
+        fits.append((fit_rate[0], fit_cov[0]))
     slopes = np.array([f[0] for f in fits])
     closed = sigma * np.sqrt(12 / (11 * 120)) / 0.1        # 11 epochs span the last second
     assert np.allclose(np.sqrt(np.diag(fits[0][1])), closed, rtol=1e-6)

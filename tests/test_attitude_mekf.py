@@ -1,15 +1,20 @@
 """MEKF building blocks against closed-form results: composition, gyro least squares, covariance
-propagation (Farrenkopf), update, tracker measurement decoding."""
+propagation (Farrenkopf), update, tracker measurement decoding, the quaternion kernel."""
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from devices.gyro_model import misaligned_axes
+from icd.bulk import to_records
 from icd.messages import QUATERNION_LSB, TRACKER_VALID, TrackerMessage
+from fsw_under_test.attitude import quat
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape
-from fsw_under_test.attitude.mekf import GyroNoise, Mekf, chi_square, compose_increments
-from fsw_under_test.attitude.tracker_meas import TrackerParams, decode_tracker
+from fsw_under_test.attitude.increments import Increments, Prefix
+from fsw_under_test.attitude.mekf import GyroNoise, Mekf
+from fsw_under_test.attitude.tracker_meas import TrackerParams, decode_trackers
 
 ARCSEC = np.pi / 648_000
 DEG_H = np.pi / 180 / 3600
@@ -20,8 +25,47 @@ def test_composed_increments_match_the_sequential_product():
     seq = Rotation.identity()
     for v in inc:
         seq = seq * Rotation.from_rotvec(v)
-    err = (seq.inv() * Rotation.from_rotvec(compose_increments(inc))).magnitude()
+    composed = Increments.of(inc, np.full(10, 0.01)).rotvec((0.0, 0.0, 0.0))
+    err = (seq.inv() * Rotation.from_rotvec(composed)).magnitude()
     assert err < 1e-11 < 1e-9 < (seq.inv() * Rotation.from_rotvec(inc.sum(axis=0))).magnitude()
+
+
+def second_order(a: np.ndarray) -> np.ndarray:
+    """The composition formula itself: sum a_j + 1/2 sum_j (sum_{i<j} a_i) x a_j."""
+    return a.sum(axis=0) + 0.5 * np.cross(np.cumsum(a, axis=0) - a, a).sum(axis=0)
+
+
+@given(st.integers(2, 40), st.integers(0, 2 ** 32 - 1))
+@settings(max_examples=60, deadline=None)
+def test_increment_sums_compose_any_split_for_any_bias(n, seed):
+    """Any run cut anywhere, as prefix ranges or pieces joined with then(): the same rotation
+    vector, for any bias, as the formula applied to the bias-corrected increments."""
+    rng = np.random.default_rng(seed)
+    inc, dt, bias = rng.normal(size=(n, 3)) * 1e-3, rng.uniform(0.002, 0.03, n), rng.normal(size=3) * 1e-2
+    expected = second_order(inc - np.outer(dt, bias))
+    p, q = sorted(rng.choice(np.arange(1, n), size=2))
+    prefix = Prefix(inc, dt)
+    joined = prefix.range(0, p).then(prefix.range(p, q)).then(prefix.range(q, n))
+    pieces = Increments((0.0, 0.0, 0.0), 0.0)
+    for v, d in zip(inc, dt):
+        pieces = pieces.then(Increments(tuple(v), float(d)))
+    for run in (Increments.of(inc, dt), joined, pieces):
+        assert np.allclose(run.rotvec(tuple(bias)), expected, rtol=1e-12, atol=1e-18)
+        assert np.isclose(run.t, dt.sum(), rtol=1e-14)
+
+
+def test_quaternion_kernel_is_scipy_rotation():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        a, b = Rotation.from_rotvec(rng.normal(size=3)), Rotation.from_rotvec(rng.normal(size=3) * 10 ** rng.uniform(-8, 0))
+        pa, pb = tuple(a.as_quat()), tuple(b.as_quat())
+        assert np.allclose(quat.mul(pa, pb), (a * b).as_quat(), rtol=0, atol=1e-15)
+        assert np.allclose(quat.mul_rows(np.array([pa]), np.array(pb))[0], (a * b).as_quat(), rtol=0, atol=1e-15)
+        assert np.allclose(quat.as_rotvec(pb), b.as_rotvec(), rtol=1e-14, atol=1e-22)
+        assert np.allclose(quat.as_rotvec_rows(np.array([pb]))[0], b.as_rotvec(), rtol=1e-14, atol=1e-22)
+        assert np.allclose(quat.from_rotvec(tuple(b.as_rotvec())), b.as_quat(), rtol=0, atol=1e-15)
+        assert np.allclose(np.reshape(quat.matrix(pa), (3, 3)), a.as_matrix(), rtol=0, atol=1e-15)
+        assert quat.conj(pa) == tuple(a.inv().as_quat())
 
 
 def test_body_increments_invert_the_calibrated_gyro_model_with_any_three_gyros():
@@ -42,10 +86,10 @@ def test_body_increments_invert_the_calibrated_gyro_model_with_any_three_gyros()
 def test_covariance_propagation_matches_the_closed_form_gyro_model():
     noise = GyroNoise.from_flight_units(0.01, 0.05)
     p0 = np.diag([1e-10] * 3 + [(0.5 * DEG_H) ** 2] * 3)
-    f = Mekf(Rotation.identity(), np.zeros(3), p0.copy(), 0.0, noise)
+    f = Mekf(quat.IDENTITY, np.zeros(3), p0.copy(), 0.0, noise)
     shape = 0.75 * np.eye(3)
     for _ in range(100):                                       # 10 s at rest in 0.1 s steps
-        f.propagate(np.zeros((10, 3)), np.full(10, 0.01), shape)
+        f.propagate(Increments.of(np.zeros((10, 3)), np.full(10, 0.01)), shape)
     t, sv2, su2 = 10.0, noise.arw ** 2, noise.brw ** 2
     att = 1e-10 + (0.5 * DEG_H) ** 2 * t ** 2 + 0.75 * (sv2 * t + su2 * t ** 3 / 3)
     cross = -(0.5 * DEG_H) ** 2 * t - 0.75 * su2 * t ** 2 / 2
@@ -56,22 +100,22 @@ def test_covariance_propagation_matches_the_closed_form_gyro_model():
 
 def test_propagation_with_a_known_bias_follows_the_true_rotation():
     omega, bias = np.array([0.0, np.radians(0.3), 0.0]), np.array([1e-6, -2e-6, 3e-6])
-    f = Mekf(Rotation.identity(), bias, np.eye(6) * 1e-12, 0.0, GyroNoise(0.0, 0.0))
-    f.propagate(np.tile((omega + bias) * 0.01, (100, 1)), np.full(100, 0.01), np.eye(3))
-    assert (f.q.inv() * Rotation.from_rotvec(omega * 1.0)).magnitude() < 1e-12
+    f = Mekf(quat.IDENTITY, bias, np.eye(6) * 1e-12, 0.0, GyroNoise(0.0, 0.0))
+    f.propagate(Increments.of(np.tile((omega + bias) * 0.01, (100, 1)), np.full(100, 0.01)), np.eye(3))
+    assert (Rotation.from_quat(f.q).inv() * Rotation.from_rotvec(omega * 1.0)).magnitude() < 1e-12
     assert np.isclose(f.met, 1.0)
 
 
 def test_update_is_the_linear_kalman_update_for_a_small_error():
     p = np.diag([4.0, 9.0, 16.0, 1.0, 1.0, 1.0]) * ARCSEC ** 2
     p[0, 3] = p[3, 0] = 1.0 * ARCSEC ** 2
-    f = Mekf(Rotation.identity(), np.zeros(3), p.copy(), 0.0, GyroNoise(0.0, 0.0))
+    f = Mekf(quat.IDENTITY, np.zeros(3), p.copy(), 0.0, GyroNoise(0.0, 0.0))
     r = np.eye(3) * 4.0 * ARCSEC ** 2
     z = np.array([2.0, -3.0, 4.0]) * ARCSEC
-    nu, s = f.innovation(Rotation.from_rotvec(z), r)
-    assert np.isclose(chi_square(nu, s), 4 / 8 + 9 / 13 + 16 / 20)
-    f.update(nu, s, r)
-    assert np.allclose(f.q.as_rotvec() / ARCSEC, [1.0, -3 * 9 / 13, 4 * 16 / 20], atol=1e-6)
+    inn = f.innovation(tuple(Rotation.from_rotvec(z).as_quat()), r.ravel().tolist())
+    assert np.isclose(inn.chi2, 4 / 8 + 9 / 13 + 16 / 20)
+    f.update(inn, r)
+    assert np.allclose(Rotation.from_quat(f.q).as_rotvec() / ARCSEC, [1.0, -3 * 9 / 13, 4 * 16 / 20], atol=1e-6)
     assert np.isclose(f.bias[0] / ARCSEC, 1.0 * 2.0 / 8.0)         # through the cross-covariance
     assert np.isclose(f.P[0, 0] / ARCSEC ** 2, 4 * 4 / 8)
 
@@ -80,12 +124,11 @@ def test_tracker_measurement_covariance_epoch_and_frame():
     q = Rotation.from_euler("xyz", [10, 20, 30], degrees=True).as_quat()
     msg = TrackerMessage(1, TRACKER_VALID, 100.3, tuple(int(x) for x in np.round(q / QUATERNION_LSB)), (0, 3, 400))
     params = TrackerParams(cov_scale=(1e-11, 2e-11, 1e-10), cov_bias=(5e-11, 0.0, 0.0), latency_s=0.1)
-    m = decode_tracker("ast2", msg, params)
-    assert m.valid and np.isclose(m.epoch, 100.2)
-    assert (m.q.inv() * Rotation.from_quat(q)).magnitude() < 1e-8
+    invalid = TrackerMessage(1, 0, 1.0, (0, 0, 0, 0), (65535,) * 3)
+    m = decode_trackers(["ast1", "ast2"], to_records(TrackerMessage, [invalid, msg]), params)
+    assert len(m) == 1 and m.name[0] == "ast2" and np.isclose(m.epoch[0], 100.2)     # the invalid one dropped
+    assert (Rotation.from_quat(m.q[0]).inv() * Rotation.from_quat(q)).magnitude() < 1e-8
     var = np.array([5e-11, 6e-11, 4e-8])                         # x_T, y_T, z_T (boresight)
-    assert np.allclose(m.variance, var)
+    assert np.allclose(m.variance[0], var)
     # AST2 boresight z_T is body +X, x_T is body -Z (icd.geometry): the large term lands on X
-    assert np.allclose(np.diag(m.r), [4e-8, 6e-11, 5e-11])
-    invalid = decode_tracker("ast1", TrackerMessage(1, 0, 1.0, (0, 0, 0, 0), (65535,) * 3), params)
-    assert not invalid.valid
+    assert np.allclose(np.diag(m.r[0]), [4e-8, 6e-11, 5e-11])

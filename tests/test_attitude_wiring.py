@@ -24,7 +24,7 @@ from harness.profile import Profile, parse_profile
 from harness.scenario import Scenario
 from icd.framing import make_framing
 from icd.messages import (ATT_RESET, ATT_STATUS_GOOD, ATT_STATUS_TRACKER_ONLY, ATT_TRACKER_ONLY, QUATERNION_LSB,
-                          READY_SECOND, TRACKER_CAN_IDS, Ack, FswAttitude, FswAttitudeCov, FswSecond, Stop, Sync)
+                          READY_SECOND, Ack, FswAttitude, FswAttitudeCov, FswSecond, Stop, Sync)
 from icd.transport import Endpoint, SerialTransport, open_pty_pair
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,8 +99,7 @@ def fly(module: str, prof: Profile) -> list[Published]:
 
 def _second(harness: Endpoint, frame) -> Published:
     framing = harness.framing
-    frames = [f for ev in frame.events
-              for f in framing.encode(ev.message, TRACKER_CAN_IDS[ev.tracker] if ev.tracker else None)]
+    frames = [f for _, can_id, message in frame.bus_messages() for f in framing.encode(message, can_id)]
     harness.send_frames(frames + framing.encode(Sync(frame.second)))
     got = recv_until_ack(harness, frame.second)
     tail = got[-4:]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fsw_inputs import NO_TRACKERS, frame_inputs, pull_records
 from harness.profile import parse_profile
 from harness.scenario import Scenario
 from icd.geometry import GYRO_AXES
@@ -41,17 +42,19 @@ def expected_rate(messages: list[int], dt: float = 0.01) -> np.ndarray:
 
 def run_rows(mets, counts):
     fsw = Build47()
-    for pull, imu in table_pulls(mets, counts):
-        fsw.on_pull(pull, imu)
-    rows = list(fsw.rows)
-    return fsw, rows, fsw.end_of_second(10001)
+    report = fsw.on_second(10001, pull_records([pull for pull, _ in table_pulls(mets, counts)]), NO_TRACKERS, [])
+    return fsw, fsw.rows, report
+
+
+def no_rate(rows) -> list[bool]:
+    return np.isnan(rows.rate[:, 0]).tolist()
 
 
 def check_common(rows, mets, counts, tags, dts, accepted, actual_dt):
-    assert [r.tag for r in rows] == pytest.approx(tags, abs=1e-9)
-    assert rows[0].dt is None
-    assert [r.dt for r in rows[1:]] == pytest.approx(dts[1:], abs=1e-9)
-    assert [r.accepted for r in rows] == accepted
+    assert rows.tag.tolist() == pytest.approx(tags, abs=1e-9)
+    assert np.isnan(rows.dt[0])                         # the first row has no dt
+    assert rows.dt[1:].tolist() == pytest.approx(dts[1:], abs=1e-9)
+    assert rows.accepted.tolist() == accepted
     # the "Actual dt" column: what the IMU clock counts say
     assert np.diff(counts) / 250_000 == pytest.approx(actual_dt[1:])
 
@@ -65,8 +68,8 @@ def test_table_1_sequence():
                  dts=[None, 0.01, -10001.01, 10001.03, 0.01],
                  accepted=[True, True, False, False, True],
                  actual_dt=[None, 0.01, 0.0, 0.02, 0.01])
-    assert rows[1].rate == pytest.approx(expected_rate([1]), rel=1e-12)
-    assert [r.rate is None for r in rows] == [True, False, True, True, True]
+    assert rows.rate[1] == pytest.approx(expected_rate([1]), rel=1e-12)
+    assert no_rate(rows) == [True, False, True, True, True]
     # one stale data point, two rejected (the paper's text under Table 1)
     assert report.stale == 1 and report.rejected == 2 and report.skipped == 0
 
@@ -80,27 +83,28 @@ def test_table_2_sequence():
                  dts=[None, 0.01, -10001.01, 10001.03, 0.01, 0.01, 0.01],
                  accepted=[True, True, False, False, True, True, True],
                  actual_dt=[None, 0.01, 0.0, 0.01, 0.01, 0.02, 0.01])
-    assert [r.rate is None for r in rows] == [True, False, True, True, True, False, False]
-    assert rows[1].rate == pytest.approx(expected_rate([1]), rel=1e-12)
-    assert rows[5].rate == pytest.approx(expected_rate([4, 5]), rel=1e-12)
-    assert rows[6].rate == pytest.approx(expected_rate([6]), rel=1e-12)
+    assert no_rate(rows) == [True, False, True, True, True, False, False]
+    assert rows.rate[1] == pytest.approx(expected_rate([1]), rel=1e-12)
+    assert rows.rate[5] == pytest.approx(expected_rate([4, 5]), rel=1e-12)
+    assert rows.rate[6] == pytest.approx(expected_rate([6]), rel=1e-12)
     # the skip's rate applies 20 ms of angle over 10 ms: it overestimates, by 2x here
     true_rate = expected_rate([4, 5], dt=0.02)
-    assert np.linalg.norm(rows[5].rate) > np.linalg.norm(true_rate)
-    assert rows[5].rate == pytest.approx(2 * true_rate, rel=1e-12)
+    assert np.linalg.norm(rows.rate[5]) > np.linalg.norm(true_rate)
+    assert rows.rate[5] == pytest.approx(2 * true_rate, rel=1e-12)
     assert report.stale == 1 and report.rejected == 2
 
 
 def test_table_2_published_samples():
     mets = [10001.00 + 0.01 * i for i in range(7)]
     _, _, report = run_rows(mets, [25000, 27500, 27500, 30000, 32500, 37500, 40000])
-    flags = [s.flags for s in report.samples]
+    flags = report.samples["flags"].tolist()
     assert [bool(f & SAMPLE_REJECTED) for f in flags] == [False, False, True, True, False, False, False]
     assert [bool(f & SAMPLE_STALE) for f in flags] == [False, False, True, False, False, False, False]
     assert [bool(f & SAMPLE_TAG_VALID) for f in flags] == [True, True, False, True, True, True, True]
     assert [bool(f & SAMPLE_RATE_VALID) for f in flags] == [False, True, False, False, False, True, True]
-    assert [s.dt for s in report.samples if s.flags & SAMPLE_RATE_VALID] == pytest.approx([0.01] * 3)
-    assert report.samples[5].rate == pytest.approx(expected_rate([4, 5]), rel=1e-6)   # float32 on the wire
+    rated = (report.samples["flags"] & SAMPLE_RATE_VALID) != 0
+    assert report.samples["dt"][rated].tolist() == pytest.approx([0.01] * 3)
+    assert report.samples["rate"][5] == pytest.approx(expected_rate([4, 5]), rel=1e-6)   # float32 on the wire
 
 
 # --- an emulated burst (harness.scenario): nothing scripted, truth from the emulator --------
@@ -121,20 +125,21 @@ rate_deg_s = [0.3, 1.0, -0.5]     # fast enough that counter quantisation stays 
 
 @pytest.fixture(scope="module")
 def burst():
-    """Per pull: the pull, its Row47 and truth (stale, skipped, index); per message: sample MET, angle."""
+    """Per pull: the pull, its Build 4.7 row (tag, dt, accepted, rate) and truth (stale, skipped,
+    index); per message: sample MET, angle."""
     fsw, pulls, rows, stale, skipped, index = Build47(), [], [], [], [], []
     sample_met, angle = {}, {}
     for frame in Scenario(parse_profile(BURST_PROFILE)).major_frames():
         t = frame.truth
         sample_met.update(zip(t.msg_index.tolist(), t.msg_sample_met))
         angle.update(zip(t.msg_index.tolist(), t.msg_body_angle))
-        for event in frame.events:
-            if isinstance(event.message, ImuPull):
-                pulls.append(event.message)
-                rows.append(fsw.process(fsw.unwrapper.observe(event.message, event.message.imu_message)))
+        records = frame_inputs(frame)[0]
+        pulls += [ImuPull(int(r["pull_seq"]), float(r["met"]), b"") for r in records]
+        rows.append(fsw.process(fsw.unwrapper.observe(records)))
         stale += t.pull_stale.tolist()
         skipped += t.pull_skipped.tolist()
         index += t.pull_index.tolist()
+    rows = {name: np.concatenate([getattr(r, name) for r in rows]) for name in ("tag", "dt", "accepted", "rate")}
     return dict(pulls=pulls, rows=rows, stale=np.array(stale), skipped=np.array(skipped),
                 index=np.array(index), sample_met=sample_met, angle=angle, fsw=fsw)
 
@@ -147,16 +152,16 @@ def true_rate(b, i: int) -> np.ndarray:
 
 def test_burst_two_rejected_per_stale(burst):
     stale = np.flatnonzero(burst["stale"])
-    rejected = np.flatnonzero([not r.accepted for r in burst["rows"]])
+    rejected = np.flatnonzero(~burst["rows"]["accepted"])
     assert len(stale) > 50 and np.all(np.diff(stale) > 1)      # a real burst, isolated stales
     assert set(rejected) == set(stale) | set(stale + 1)
     assert burst["fsw"].rejected == 2 * len(stale) and burst["fsw"].unwrapper.stale == len(stale)
 
 
 def test_burst_rate_spikes_only_at_skips_always_overestimating(burst):
-    rated = [i for i, r in enumerate(burst["rows"]) if r.rate is not None]
-    ratio = np.array([burst["rows"][i].rate @ true_rate(burst, i) / (true_rate(burst, i) @ true_rate(burst, i))
-                      for i in rated])
+    rate = burst["rows"]["rate"]
+    rated = np.flatnonzero(~np.isnan(rate[:, 0]))
+    ratio = np.array([rate[i] @ true_rate(burst, i) / (true_rate(burst, i) @ true_rate(burst, i)) for i in rated])
     n_skipped = burst["skipped"][rated]
     assert n_skipped.sum() > 20
     # Build 4.7 divides (1 + n) messages' angle by 10 ms: the rate is (1 + n) times too large
@@ -180,13 +185,15 @@ def test_burst_windows_reproduce_tables(burst, pattern, accepted, has_rate):
     starts = find_windows(burst, pattern)
     assert starts, f"no {pattern} window in the emulated burst"
     for i0 in starts:
-        rows, pulls = burst["rows"][i0:i0 + len(pattern)], burst["pulls"][i0:i0 + len(pattern)]
-        tags = [0.0 if c == "S" else p.met for c, p in zip(pattern, pulls)]
-        assert [r.tag for r in rows] == tags
-        assert [r.dt for r in rows[1:]] == [b - a for a, b in zip(tags, tags[1:])]
-        assert [r.accepted for r in rows] == accepted
-        assert [r.rate is not None for r in rows[1:]] == has_rate[1:]
+        window = slice(i0, i0 + len(pattern))
+        rows = {name: column[window] for name, column in burst["rows"].items()}
+        tags = [0.0 if c == "S" else p.met for c, p in zip(pattern, burst["pulls"][window])]
+        assert rows["tag"].tolist() == tags
+        assert rows["dt"][1:].tolist() == [b - a for a, b in zip(tags, tags[1:])]
+        assert rows["accepted"].tolist() == accepted
+        rated = ~np.isnan(rows["rate"][:, 0])
+        assert rated[1:].tolist() == has_rate[1:]
         for j, c in enumerate(pattern[1:], start=1):
-            if rows[j].rate is not None:
+            if rated[j]:
                 factor = 2.0 if c == "K" else 1.0       # (DeltaTheta_4 + DeltaTheta_5) / 0.01 s
-                assert rows[j].rate == pytest.approx(factor * true_rate(burst, i0 + j), rel=0.01)
+                assert rows["rate"][j] == pytest.approx(factor * true_rate(burst, i0 + j), rel=0.01)

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from fsw_inputs import NO_TRACKERS, frame_inputs, pull_records
 from harness.profile import load_profile, parse_profile
 from harness.scenario import Scenario
 from icd.geometry import GYRO_AXES
@@ -13,7 +14,7 @@ from icd.messages import (ACCEL_LSB_M_S, GYRO_LSB_RAD, SAMPLE_RATE_VALID, SAMPLE
                           SAMPLE_TAG_VALID, ImuMessage, ImuPull)
 from fsw_under_test.build47 import Build47
 from fsw_under_test.build49 import Build49, DriftModel
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, PullObservation
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
 
 GYRO_STEP = np.array([720, -300, 450, 31_000])   # counts per message; gyro D steps near half a wrap
 ACCEL_STEP = np.array([-40, 12, 5_000, 0])
@@ -36,18 +37,20 @@ MESSAGES = [0, 1, 2, 2, 3, 5, 6, 9, 10, 11, 61, 62, 65]
 METS = [100.0 + 0.01 * i for i in range(10)] + [100.60, 100.61, 100.63]
 
 
-def test_unwrapper_across_time_tag_and_counter_rollover():
-    unwrapper = ImuUnwrapper()
-    obs = [unwrapper.observe(p, m) for p, m in synthetic(MESSAGES, METS)]
+@pytest.mark.parametrize("seconds", [[13], [4, 9], [1] * 13])     # how the pulls fall into seconds
+def test_unwrapper_across_time_tag_and_counter_rollover(seconds):
+    unwrapper, pulls = ImuUnwrapper(), pull_records([p for p, _ in synthetic(MESSAGES, METS)])
+    edges = np.cumsum([0] + seconds)
+    parts = [unwrapper.observe(pulls[a:b]) for a, b in zip(edges[:-1], edges[1:])]
+    imu_time, angle, dv, new, skipped = (np.concatenate([getattr(o, name) for o in parts])
+                                         for name in ("imu_time", "gyro_angle", "delta_v", "is_new", "n_skipped"))
     k = np.array(MESSAGES)
-    assert [o.imu_time - obs[0].imu_time for o in obs] == pytest.approx(0.01 * k, abs=1e-12)
-    angles = np.array([o.gyro_angle - obs[0].gyro_angle for o in obs])
-    assert angles == pytest.approx(np.outer(k, GYRO_STEP) * GYRO_LSB_RAD, rel=1e-12, abs=1e-15)
-    dv = np.array([o.delta_v - obs[0].delta_v for o in obs])
-    assert dv == pytest.approx(np.outer(k, ACCEL_STEP) * ACCEL_LSB_M_S, rel=1e-12, abs=1e-15)
-    assert [o.is_new for o in obs] == [True, True, True, False] + [True] * 9
+    assert (imu_time - imu_time[0]).tolist() == pytest.approx(0.01 * k, abs=1e-12)
+    assert angle - angle[0] == pytest.approx(np.outer(k, GYRO_STEP) * GYRO_LSB_RAD, rel=1e-12, abs=1e-15)
+    assert dv - dv[0] == pytest.approx(np.outer(k, ACCEL_STEP) * ACCEL_LSB_M_S, rel=1e-12, abs=1e-15)
+    assert new.tolist() == [True, True, True, False] + [True] * 9
     # messages read by pulls lost on the link are not messages the bus missed
-    assert [o.n_skipped for o in obs] == [0, 0, 0, 0, 0, 1, 0, 2, 0, 0, 0, 0, 1]
+    assert skipped.tolist() == [0, 0, 0, 0, 0, 1, 0, 2, 0, 0, 0, 0, 1]
     assert unwrapper.stale == 1 and unwrapper.skipped == 4
 
 
@@ -57,17 +60,18 @@ def closed_form_rate() -> np.ndarray:
 
 def test_rates_over_skips_and_stales_match_closed_form():
     fsw = Build49()
-    for pull, imu in synthetic(MESSAGES, METS):
-        fsw.on_pull(pull, imu)
-    samples = fsw.end_of_second(100).samples
-    rated = [s for s in samples if s.flags & SAMPLE_RATE_VALID]
-    assert [s.pull_seq for s in rated] == [1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12]   # not the first, the stale
+    samples = fsw.on_second(100, pull_records([p for p, _ in synthetic(MESSAGES, METS)]), NO_TRACKERS, []).samples
+    rated = samples[(samples["flags"] & SAMPLE_RATE_VALID) != 0]
+    assert rated["pull_seq"].tolist() == [1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12]   # not the first, the stale
     expected_dt = 0.01 * np.diff([0, 1, 2, 3, 5, 6, 9, 10, 11, 61, 62, 65])
-    assert [s.dt for s in rated] == pytest.approx(expected_dt, rel=1e-12)
-    for s in rated:
-        assert np.array(s.rate) == pytest.approx(closed_form_rate(), rel=1e-12)
-    assert samples[3].flags & SAMPLE_STALE and samples[7].flags & SAMPLE_SKIPPED and samples[7].n_skipped == 2
-    assert all(s.flags & SAMPLE_TAG_VALID for s in samples)
+    assert rated["dt"].tolist() == pytest.approx(expected_dt, rel=1e-6)          # float32 on the wire
+    for rate in rated["rate"]:
+        assert rate == pytest.approx(closed_form_rate(), rel=1e-6)
+    rates, dts = Build49().rates.rates(ImuUnwrapper().observe(pull_records([p for p, _ in synthetic(MESSAGES, METS)])))
+    assert dts[~np.isnan(dts)].tolist() == pytest.approx(expected_dt, rel=1e-12)   # before the wire's float32
+    assert rates[~np.isnan(dts)] == pytest.approx(np.tile(closed_form_rate(), (11, 1)), rel=1e-12)
+    assert samples["flags"][3] & SAMPLE_STALE and samples["flags"][7] & SAMPLE_SKIPPED and samples["n_skipped"][7] == 2
+    assert np.all(samples["flags"] & SAMPLE_TAG_VALID)
 
 
 def test_drift_model_trends_period_and_interpolates_offset():
@@ -93,24 +97,22 @@ def test_drift_model_trends_period_and_interpolates_offset():
     assert model.offset(anchor.met + 100.0) - model.offset(anchor.met) == pytest.approx(0.005)
 
 
-def observation(met: float, imu_time: float) -> PullObservation:
-    z = np.zeros(4)
-    return PullObservation(0, met, True, 0, 0, imu_time, z, z, z.astype(bool), z.astype(bool))
+def observations(second: int, last_k: int) -> Observations:
+    """Pulls k = 1..last_k of a second, each reading a new message put 4 ms before it."""
+    met = second + 0.01 * np.arange(1, last_k + 1)
+    z, n = np.zeros((last_k, 4)), np.zeros(last_k, int)
+    return Observations(n, met, np.ones(last_k, bool), n, n, met - 0.004, z, z, z.astype(bool), z.astype(bool))
 
 
 def test_message_count_across_a_lost_last_pull():
     counter = MessageCounter()
     for second, last_k in ((10, 100), (11, 99), (12, 100)):   # second 11's pull at 12.00 is lost
-        for k in range(1, last_k + 1):
-            counter.observe(observation(second + 0.01 * k, second + 0.01 * k - 0.004))
-        counts = counter.end_second(second)
+        counts = counter.end_second(second, observations(second, last_k))
         if second == 11:
             assert counts == 100 and not counter.exact       # one message assumed for the lost window
         if second == 12:
             assert counts == 100 and not counter.exact       # its start was guessed too
-    for k in range(1, 101):
-        counter.observe(observation(13 + 0.01 * k, 13 + 0.01 * k - 0.004))
-    assert counter.end_second(13) == 100 and counter.exact
+    assert counter.end_second(13, observations(13, 100)) == 100 and counter.exact
 
 
 # --- emulated runs against the scenario's truth ----------------------------------------
@@ -130,17 +132,14 @@ def run_emulated(fsw, profile, duration_s: float) -> RunErrors:
         t = frame.truth
         sample_met.update(zip(t.msg_index.tolist(), t.msg_sample_met))
         angle.update(zip(t.msg_index.tolist(), t.msg_body_angle))
-        for event in frame.events:
-            if isinstance(event.message, ImuPull):
-                fsw.on_pull(event.message, event.message.imu_message)
-        report = fsw.end_of_second(frame.second)
+        report = fsw.on_second(frame.second, frame_inputs(frame)[0], NO_TRACKERS, [])
         for sample, index, stale in zip(report.samples, t.pull_index.tolist(), t.pull_stale):
-            if sample.flags & SAMPLE_TAG_VALID:
+            if sample["flags"] & SAMPLE_TAG_VALID:
                 seconds.append(frame.second)
-                tag_err.append(sample.time_tag - sample_met[index])
-            if sample.flags & SAMPLE_RATE_VALID:
+                tag_err.append(sample["time_tag"] - sample_met[index])
+            if sample["flags"] & SAMPLE_RATE_VALID:
                 true = (angle[index] - angle[last_new]) / (sample_met[index] - sample_met[last_new])
-                rate_err.append(np.abs(np.array(sample.rate) - true).max())
+                rate_err.append(np.abs(sample["rate"] - true).max())
             last_new = last_new if stale else index
     return RunErrors(np.array(seconds), np.array(tag_err), np.array(rate_err),
                      list(getattr(fsw, "model", None).starts), report)
@@ -194,12 +193,9 @@ def test_build47_on_the_same_burst_spikes_and_mistags():
     sample_met, tag_err, stale_pulls = {}, [], 0
     for frame in Scenario(load_profile("profiles/paper_burst.toml")).major_frames(120.0):
         sample_met.update(zip(frame.truth.msg_index.tolist(), frame.truth.msg_sample_met))
-        for event in frame.events:
-            if isinstance(event.message, ImuPull):
-                fsw.on_pull(event.message, event.message.imu_message)
-        report = fsw.end_of_second(frame.second)
-        tag_err += [s.time_tag - sample_met[i] for s, i in zip(report.samples, frame.truth.pull_index.tolist())
-                    if s.flags & SAMPLE_TAG_VALID]
+        report = fsw.on_second(frame.second, frame_inputs(frame)[0], NO_TRACKERS, [])
+        tag_err += [s["time_tag"] - sample_met[i] for s, i in zip(report.samples, frame.truth.pull_index.tolist())
+                    if s["flags"] & SAMPLE_TAG_VALID]
         stale_pulls += int(frame.truth.pull_stale.sum())
     assert np.sqrt(np.mean(np.square(tag_err))) > 3e-3      # MET-at-pull tags: ~5 ms late on average
     assert stale_pulls > 0 and report.rejected == 2 * stale_pulls

@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fsw_inputs import NO_TRACKERS, frame_inputs
 from fsw_under_test.build49 import Build49
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit, bracket_terms
 from fsw_under_test.ours import Ours
 from harness.profile import Profile, load_profile, parse_profile
 from harness.scenario import Scenario
-from icd.messages import SAMPLE_TAG_VALID, ImuPull
+from icd.messages import SAMPLE_TAG_VALID
 
 PROFILES = Path(__file__).resolve().parents[1] / "profiles"
 LOST_PULL_PROBABILITY = 0.01     # noisy-bus emulation in process: dropped + corrupted frames
@@ -40,17 +41,15 @@ def run(fsws: list, profile: Profile, duration_s: float | None = None, lost: flo
         t = frame.truth
         sample_met = dict(zip(t.msg_index.tolist(), t.msg_sample_met))
         index_of = dict(zip(t.pull_seq.tolist(), t.pull_index.tolist()))
-        pulls = [e.message for e in frame.events if isinstance(e.message, ImuPull)]
-        pulls = [p for p in pulls if rng.random() >= lost]
+        pulls = frame_inputs(frame)[0]
+        pulls = pulls[[rng.random() >= lost for _ in pulls]]
         for fsw, (sec, err, drift) in zip(fsws, rows):
-            for pull in pulls:
-                fsw.on_pull(pull, pull.imu_message)
-            report = fsw.end_of_second(frame.second)
+            report = fsw.on_second(frame.second, pulls, NO_TRACKERS, [])
             drift.append(report.drift_ppm)
             for s in report.samples:
-                if s.flags & SAMPLE_TAG_VALID and index_of[s.pull_seq] in sample_met:
+                if s["flags"] & SAMPLE_TAG_VALID and index_of[int(s["pull_seq"])] in sample_met:
                     sec.append(frame.second)
-                    err.append(s.time_tag - sample_met[index_of[s.pull_seq]])
+                    err.append(s["time_tag"] - sample_met[index_of[int(s["pull_seq"])]])
     return [Tags(np.array(s), np.array(e), np.array(d)) for s, e, d in rows]
 
 
@@ -146,10 +145,7 @@ def test_state_stays_bounded_over_a_long_run():
     fsw = Ours(FitConfig(capacity=1500, window_s=300.0))     # bursts every 67 s
     sizes, sizes_state = [], []
     for i, frame in enumerate(Scenario(profile).major_frames()):
-        for e in frame.events:
-            if isinstance(e.message, ImuPull):
-                fsw.on_pull(e.message, e.message.imu_message)
-        fsw.end_of_second(frame.second)
+        fsw.on_second(frame.second, frame_inputs(frame)[0], NO_TRACKERS, [])
         if i in (250, 599):
             sizes.append(len(pickle.dumps(fsw)))
             sizes_state.append(fsw.fit.state_size())
@@ -161,8 +157,8 @@ def test_state_stays_bounded_over_a_long_run():
 
 def test_fit_is_uncalibrated_until_it_has_seen_a_burst():
     fit = WindowBracketFit()
-    for k in range(1, 201):                          # 2 s of clean windows, no burst
-        fit.observe(10_000 + 0.01 * k, 0.01 * k - 0.0055, True)
-        if k % 100 == 0:
-            fit.update()
+    for second in range(2):                          # 2 s of clean windows, no burst
+        k = np.arange(1, 101) + 100 * second
+        fit.observe(10_000 + 0.01 * k, 0.01 * k - 0.0055, np.ones(100, bool), np.zeros(100, int))
+        fit.update()
     assert not fit.calibrated and math.isfinite(float(fit.met_of(1.0)))

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsw_inputs import frame_inputs
 from harness.profile import parse_profile
 from harness.scenario import Scenario
 from fsw_under_test.attitude.misalignment import MisalignmentFilter
-from fsw_under_test.attitude.tracker_meas import TrackerParams, decode_tracker
+from fsw_under_test.attitude.tracker_meas import TrackerParams, decode_trackers
 
 TABLE6_OCT27 = np.array([1333.4, -640.9, -428.3])    # AST2 coordinates, arcsec
 PARAMS = TrackerParams()
@@ -17,8 +18,8 @@ def run(seconds: int, ast2: str = ""):
                          f'misalignment_arcsec = {TABLE6_OCT27.tolist()}\n{ast2}\n')
     filt, history = MisalignmentFilter(time_constant_s=1800.0), []
     for frame in Scenario(prof).major_frames(seconds):
-        meas = [decode_tracker(ev.tracker, ev.message, PARAMS) for ev in frame.events if ev.tracker]
-        filt.update(meas)
+        _, trackers, names = frame_inputs(frame)
+        filt.update(decode_trackers(names, trackers, PARAMS))
         history.append((filt.pairs, filt.ast2_arcsec.copy()))
     return filt, history
 

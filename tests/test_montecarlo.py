@@ -12,7 +12,6 @@ from scipy.stats import chi2
 from devices.gyro_model import misaligned_axes
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
 from fsw_under_test.imu import ImuUnwrapper
-from icd.messages import ImuPull
 from harness.cli import main
 from harness.consistency import autocorrelation_time, chi2_mean_interval
 from harness.dispersions import body_bias_deg_h, disperse, relative_misalignment_arcsec, true_gyro_axes
@@ -83,8 +82,8 @@ def test_body_bias_truth_is_what_the_calibrated_gyro_path_measures():
         truth = frame.truth
         sampled.update(zip(truth.msg_index.tolist(), truth.msg_sample_met))
         read = dict(zip(truth.pull_seq.tolist(), truth.pull_index.tolist()))
-        angles += [(read[e.message.pull_seq], unwrapper.observe(e.message, e.message.imu_message).gyro_angle)
-                   for e in frame.events if isinstance(e.message, ImuPull)]
+        obs = unwrapper.observe(frame.pulls)
+        angles += [(read[seq], angle) for seq, angle in zip(obs.pull_seq.tolist(), obs.gyro_angle)]
     (first, a0), (last, a1) = angles[0], angles[-1]
     measured = body_increments(a1 - a0, np.ones(4, bool), cal)[0] / (sampled[last] - sampled[first])
     bias = (measured - np.radians(sc.profile.motion.segments[0].rate_deg_s)) * 180 / np.pi * 3600

@@ -10,7 +10,7 @@
   covariance R / sum (t - t_mean)^2, fully correlated since neighbouring intervals share the
   same quaternions, but ignores its correlation with the update; there is no tracker-only mode;
 - samples are time-tagged with the MET of the pull that read them (a constant 10 ms assumed):
-  feed `samples_from_pulls`, one sample per pull, stale ones included.
+  one sample per pull, stale ones included.
 """
 from __future__ import annotations
 
@@ -21,18 +21,11 @@ import numpy as np
 from fsw_under_test.attitude.estimator import AttitudeEstimator
 from fsw_under_test.attitude.mekf import Mekf
 from fsw_under_test.attitude.params import EstimatorParams
-from fsw_under_test.attitude.timeline import ImuSample, Intervals, build_intervals
-from fsw_under_test.attitude.tracker_meas import TrackerMeasurement
-from fsw_under_test.attitude.tracker_only import RATE_WINDOW_S, tracker_rate
+from fsw_under_test.attitude.timeline import ImuSamples, Intervals, Timeline, build_intervals
+from fsw_under_test.attitude.tracker_meas import Measurements
+from fsw_under_test.attitude.tracker_only import RATE_WINDOW_S, WINDOW_TOLERANCE_S, tracker_rate
 
 PROCESS_NOISE_FACTOR = 10.0
-
-
-def samples_from_pulls(pull_met: np.ndarray, gyro_angle: np.ndarray, gyro_valid: np.ndarray,
-                       rejected: np.ndarray) -> list[ImuSample]:
-    """One sample per pull, tagged with the pull's MET (Build 4.7's time tag)."""
-    return [ImuSample(float(t), np.asarray(a, float), np.asarray(v, bool), bool(r))
-            for t, a, v, r in zip(pull_met, gyro_angle, gyro_valid, rejected)]
 
 
 class Build47Estimator(AttitudeEstimator):
@@ -40,53 +33,61 @@ class Build47Estimator(AttitudeEstimator):
         params = params or EstimatorParams()
         super().__init__(replace(params, process_noise_factor=noise_factor))
         self.tracker_rate_intervals = 0          # intervals propagated on tracker rates since start
-        self._bridged: list[tuple[float, float, np.ndarray]] = []   # (start, end, rate covariance)
+        self._bridged = (np.zeros(0), np.zeros(0), np.zeros((0, 3, 3)))   # start, end, rate covariance
 
-    def _usable(self, imu: list[ImuSample]) -> list[ImuSample]:
-        return list(imu)                         # rejected samples stay: their intervals get tracker rates
+    def _usable(self, imu: ImuSamples) -> ImuSamples:
+        return imu                               # rejected samples stay: their intervals get tracker rates
 
-    def _intervals(self, samples: list[ImuSample], valid: list[TrackerMeasurement]) -> Intervals:
+    def _intervals(self, samples: ImuSamples, valid: Measurements) -> Intervals:
         iv = build_intervals(samples, self.p.calibration)
+        self._bridged = (np.zeros(0), np.zeros(0), np.zeros((0, 3, 3)))
         if not len(iv.start):
             return iv
-        rejected_at = {s.met for s in samples if s.rejected}
-        bad = ~iv.good | np.array([(a in rejected_at) or (b in rejected_at) for a, b in zip(iv.start, iv.end)])
-        history, self._bridged = self._history + valid, []
-        for k in np.flatnonzero(bad):
-            sub = self._tracker_rate_at(history, iv.start[k])
-            if sub is not None:
-                iv.increment[k] = sub[0] * (iv.end[k] - iv.start[k])
-                iv.mask[k] = True
-                self._bridged.append((float(iv.start[k]), float(iv.end[k]), sub[1]))
-                self.tracker_rate_intervals += 1
-            else:
-                iv.increment[k] = np.nan
+        rejected_at = samples.met[samples.rejected]
+        bad = np.flatnonzero(~iv.good | np.isin(iv.start, rejected_at) | np.isin(iv.end, rejected_at))
+        if not len(bad):
+            return iv
+        rate, cov = self.tracker_rates_at(self._history.then(valid), iv.start[bad])
+        sub = np.isfinite(rate[:, 0])
+        k = bad[sub]
+        iv.increment[bad] = np.nan
+        iv.increment[k] = rate[sub] * (iv.end[k] - iv.start[k])[:, None]
+        iv.mask[k] = True
+        self._bridged = (iv.start[k], iv.end[k], cov[sub])
+        self.tracker_rate_intervals += len(k)
         return iv
 
     @staticmethod
-    def _tracker_rate_at(history: list[TrackerMeasurement], met: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """(rate, its covariance): least-squares slope over the last second's valid measurements
-        of the latest tracker at or before met; None with fewer than two."""
-        before = [m for m in history if m.epoch <= met]
-        if not before:
-            return None
-        last = before[-1]
-        window = [m for m in before if m.name == last.name and m.epoch > last.epoch - RATE_WINDOW_S - 1e-6]
-        rate = tracker_rate(window)
-        if rate is None:
-            return None
-        t = np.array([m.epoch for m in window])
-        return rate, last.r / float(np.sum((t - t.mean()) ** 2))
+    def tracker_rates_at(history: Measurements, mets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per MET, (rate (3,), its covariance (3, 3)): the least-squares slope over the last second's
+        valid measurements of the latest tracker at or before it; NaN rows with fewer than two."""
+        rate, cov = np.full((len(mets), 3), np.nan), np.full((len(mets), 3, 3), np.nan)
+        if not len(history):
+            return rate, cov
+        t = history.epoch
+        before = t[None, :] <= np.asarray(mets)[:, None]
+        last = len(t) - 1 - np.argmax(before[:, ::-1], axis=1)
+        window = before & (history.name[None, :] == history.name[last][:, None]) \
+            & (t[None, :] > (t[last] - RATE_WINDOW_S - WINDOW_TOLERANCE_S)[:, None])
+        windows, which = np.unique(window, axis=0, return_inverse=True)
+        for j, rows in enumerate(windows):
+            fit = tracker_rate(history.take(rows))
+            if fit is not None:
+                at = which.ravel() == j
+                rate[at] = fit
+                cov[at] = history.r[np.flatnonzero(rows)[-1]] / float(np.sum((t[rows] - t[rows].mean()) ** 2))
+        return rate, cov
 
-    def _propagate(self, iv: Intervals, t: float, f: Mekf | None = None) -> None:
+    def _propagate(self, tl: Timeline, t: float, f: Mekf | None = None) -> None:
         f = f or self.filter
         t0 = f.met
-        super()._propagate(iv, t, f)
-        overlap = [(min(e, t) - max(s, t0), c) for s, e, c in self._bridged if min(e, t) > max(s, t0)]
-        if overlap:
-            bridged = sum(dt for dt, _ in overlap)
-            cov = sum(dt * c for dt, c in overlap) / bridged
-            f.P[:3, :3] += bridged ** 2 * cov
+        super()._propagate(tl, t, f)
+        start, end, cov = self._bridged
+        overlap = np.minimum(end, t) - np.maximum(start, t0)
+        if np.any(overlap > 0):
+            dt, c = overlap[overlap > 0], cov[overlap > 0]
+            bridged = float(dt.sum())
+            f.P[:3, :3] += bridged ** 2 * (np.tensordot(dt, c, axes=1) / bridged)
 
     def _imu_good(self, intervals: Intervals) -> bool:
         return bool(intervals.good.any())        # no tracker-only mode in Build 4.7

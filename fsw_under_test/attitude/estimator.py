@@ -21,18 +21,18 @@ the filter state, which itself stays at the last IMU sample (see _published).
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from icd.messages import TrackerMessage
-from fsw_under_test.attitude.mekf import DEG_H, Mekf, chi_square
+from fsw_under_test.attitude import quat
+from fsw_under_test.attitude.mekf import DEG_H, Mekf
 from fsw_under_test.attitude.misalignment import MisalignmentFilter
 from fsw_under_test.attitude.output import (IMU_GOOD, NAN3, TRACKER_USED, TRACKER_VALID, AttitudeSecond,
                                             Status, canonical)
 from fsw_under_test.attitude.params import EstimatorParams
-from fsw_under_test.attitude.timeline import ImuSample, Intervals, build_intervals
-from fsw_under_test.attitude.tracker_meas import ARCSEC, TrackerMeasurement, decode_tracker
+from fsw_under_test.attitude.timeline import ImuSamples, Intervals, Timeline, build_intervals
+from fsw_under_test.attitude.tracker_meas import ARCSEC, Measurements, decode_trackers
 from fsw_under_test.attitude.tracker_only import Coast, tracker_only
 
 RESET_TOLERANCE_S = 1e-6   # time-tag arithmetic: a measurement exactly reset_after_s later does not reset
@@ -45,11 +45,11 @@ class AttitudeEstimator:
         self.filter: Mekf | None = None
         self.misalignment = MisalignmentFilter(self.p.misalignment_time_constant_s)
         self.coast: Coast | None = None          # set while in tracker-only mode
-        self._carry: ImuSample | None = None     # the previous second's last usable sample
+        self._carry = ImuSamples.empty()         # the previous second's last usable sample
         self._force = False                      # next measurement goes in without the gate
         self._last_accepted: float | None = None  # epoch of the latest accepted measurement
         self._mask: np.ndarray | None = None     # gyro set in use
-        self._history: list[TrackerMeasurement] = []
+        self._history = Measurements.empty()
 
     def load_params(self, params: EstimatorParams) -> None:
         """A flight-parameter load (commandable in flight): the filter state is kept."""
@@ -59,62 +59,63 @@ class AttitudeEstimator:
             self.filter.noise = self.noise
 
     # --- the 1 Hz step --------------------------------------------------------------------
-    def step(self, second: int, imu: list[ImuSample], trackers: list[tuple[str, TrackerMessage]]) -> AttitudeSecond:
-        meas = sorted((decode_tracker(n, m, self.p.tracker) for n, m in trackers), key=lambda m: m.epoch)
-        self.misalignment.update(meas)
-        valid = [m for m in meas if m.valid]
-        samples = ([self._carry] if self._carry else []) + self._usable(imu)
+    def step(self, second: int, imu: ImuSamples, names: Sequence[str], trackers: np.ndarray) -> AttitudeSecond:
+        """One second: its IMU samples and its TrackerMessage records (icd.bulk), names[i] sent trackers[i]."""
+        valid = decode_trackers(names, trackers, self.p.tracker)
+        self.misalignment.update(valid)
+        samples = self._carry.then(self._usable(imu))
         intervals = self._intervals(samples, valid)
         end = second + 1.0
         if self._imu_good(intervals):
-            out = self._filter_second(second, end, intervals, valid)
-            self._carry = samples[-1]
+            out = self._filter_second(second, end, Timeline(intervals), valid)
+            self._carry = samples.take(slice(-1, None))
         else:
             out = self._tracker_only_second(second, end, valid)
-            self._carry = None                   # no interval may span the outage
+            self._carry = ImuSamples.empty()     # no interval may span the outage
         self._history = valid
         return out
 
     # --- hooks the Build 4.7 variant overrides -------------------------------------------------
-    def _usable(self, imu: list[ImuSample]) -> list[ImuSample]:
+    def _usable(self, imu: ImuSamples) -> ImuSamples:
         """Rejected samples are skipped: the accumulated angles have no gaps, so the next good
         sample's interval covers them."""
-        return [s for s in imu if not s.rejected]
+        return imu.take(~imu.rejected) if imu.rejected.any() else imu
 
-    def _intervals(self, samples: list[ImuSample], valid: list[TrackerMeasurement]) -> Intervals:
+    def _intervals(self, samples: ImuSamples, valid: Measurements) -> Intervals:
         return build_intervals(samples, self.p.calibration)
 
     def _imu_good(self, intervals: Intervals) -> bool:
         return int(intervals.good.sum()) >= self.p.min_imu_intervals
 
     # --- filter mode -------------------------------------------------------------------------
-    def _filter_second(self, second: int, end: float, iv: Intervals, valid: list[TrackerMeasurement]) -> AttitudeSecond:
+    def _filter_second(self, second: int, end: float, tl: Timeline, valid: Measurements) -> AttitudeSecond:
         if self.coast is not None:
             self._restart(self.coast.q, self.coast.met)
-        self._check_gyro_set(iv)
+        self._check_gyro_set(tl)
         nu, chi2, used, accepted, rejected, reset = NAN3, np.nan, False, 0, 0, False
-        for m in valid:
-            if self.filter is None and not m.informative:
+        epochs, informative, r_rows = valid.epoch.tolist(), valid.informative.tolist(), valid.r.reshape(-1, 9).tolist()
+        for i, q in enumerate(valid.q.tolist()):
+            if self.filter is None and not informative[i]:
                 rejected += 1                    # cannot initialise the filter: wait for the next
                 continue
             if self.filter is None:
-                self._start(m)
-            self._propagate(iv, m.epoch)
-            used, nu, chi2, did_reset = self._measure(m)
+                self._start(tuple(q), epochs[i])
+            self._propagate(tl, epochs[i])
+            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), valid.r[i], r_rows[i], informative[i])
             accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
         if self.filter is not None:      # commit only up to the last sample: see _published
-            self._propagate(iv, min(end, float(iv.end[iv.good][-1])))
-        status = Status(IMU_GOOD | (TRACKER_VALID if valid else 0) | (TRACKER_USED if valid and used else 0))
-        return self._publish(second, end, iv, status, nu, chi2, accepted, rejected, reset)
+            self._propagate(tl, min(end, tl.end[-1]))
+        status = Status(IMU_GOOD | (TRACKER_VALID if len(valid) else 0) | (TRACKER_USED if len(valid) and used else 0))
+        return self._publish(second, end, tl, status, np.asarray(nu), chi2, accepted, rejected, reset)
 
-    def _start(self, m: TrackerMeasurement) -> None:
-        self.filter = Mekf(m.q, np.zeros(3), self._p0(), m.epoch, self.noise)
+    def _start(self, q: quat.Quat, epoch: float) -> None:
+        self.filter = Mekf(q, np.zeros(3), self._p0(), epoch, self.noise)
         self._force = True
 
     def _p0(self) -> np.ndarray:
         return np.diag([(self.p.att_sigma0_arcsec * ARCSEC) ** 2] * 3 + [(self.p.bias_sigma0_deg_h * DEG_H) ** 2] * 3)
 
-    def _restart(self, q: Rotation, met: float) -> None:
+    def _restart(self, q: quat.Quat, met: float) -> None:
         """Back from tracker-only mode: attitude from the tracker, bias kept (its covariance grown
         by the bias random walk over the outage), next measurement forced in."""
         f, self.coast = self.filter, None
@@ -125,36 +126,36 @@ class AttitudeEstimator:
         f.P[3:, 3:] = p_bias
         f.q, f.met, self._force = q, met, True
 
-    def _check_gyro_set(self, iv: Intervals) -> None:
+    def _check_gyro_set(self, tl: Timeline) -> None:
         """A new gyro set changes what body bias the gyros show (the parity part of the 4 gyro
         biases): let the bias re-converge."""
-        mask = iv.mask[iv.good][-1]
+        mask = tl.last_mask
         if self.filter is not None and self._mask is not None and not np.array_equal(mask, self._mask):
             self.filter.P[3:, 3:] += (self.p.bias_sigma0_deg_h * DEG_H) ** 2 * np.eye(3)
         self._mask = mask
 
-    def _propagate(self, iv: Intervals, t: float, f: Mekf | None = None) -> None:
+    def _propagate(self, tl: Timeline, t: float, f: Mekf | None = None) -> None:
         f = f or self.filter
         if t > f.met:
-            inc, dts, shape = iv.slice(f.met, t)
-            f.propagate(inc, dts, shape)
+            f.propagate(*tl.slice(f.met, t))
             f.met = t
 
-    def _measure(self, m: TrackerMeasurement) -> tuple[bool, np.ndarray, float, bool]:
-        """Reset check, gate and update; (used, innovation, chi-square, reset)."""
+    def _measure(self, epoch: float, q: quat.Quat, r: np.ndarray, r_row: list[float],
+                 informative: bool) -> tuple[bool, tuple, float, bool]:
+        """Reset check, gate and update; (used, innovation, chi-square, reset). r: the measurement
+        covariance, r_row: the same row-major."""
         f = self.filter
-        reset = self._reset_due(m.epoch)
+        reset = self._reset_due(epoch)
         if reset:
             f.P, self._force = self._p0(), True  # bias estimate kept
-        nu, s = f.innovation(m.q, m.r)
-        chi2 = chi_square(nu, s)
-        if not m.informative and (self._force or not self._converged()):
-            return False, nu, chi2, reset        # refused: a zero variance must not be forced in
-        if self._force or chi2 <= self.p.chi2_threshold:
-            f.update(nu, s, m.r)
-            self._force, self._last_accepted = False, m.epoch
-            return True, nu, chi2, reset
-        return False, nu, chi2, reset
+        inn = f.innovation(q, r_row)
+        if not informative and (self._force or not self._converged()):
+            return False, inn.nu, inn.chi2, reset    # refused: a zero variance must not be forced in
+        if self._force or inn.chi2 <= self.p.chi2_threshold:
+            f.update(inn, r)
+            self._force, self._last_accepted = False, epoch
+            return True, inn.nu, inn.chi2, reset
+        return False, inn.nu, inn.chi2, reset
 
     def _converged(self) -> bool:
         """Bias sigma below its flight-parameter limit on every axis: only then may a measurement
@@ -169,33 +170,33 @@ class AttitudeEstimator:
             return False
         return epoch - self._last_accepted > self.p.reset_after_s + RESET_TOLERANCE_S
 
-    def _published(self, iv: Intervals, end: float) -> Mekf:
+    def _published(self, tl: Timeline, end: float) -> Mekf:
         """A copy of the filter predicted from its last sample to the end of the frame. The filter
         itself stays at the last sample: committing the extrapolation would lock one interval's
         gyro quantisation and noise, scaled up, into the attitude every second (a random walk
         several times the gyro's own ARW), since the next second starts from the frame boundary."""
         copy = replace(self.filter, bias=self.filter.bias.copy(), P=self.filter.P.copy())
-        self._propagate(iv, end, copy)
+        self._propagate(tl, end, copy)
         return copy
 
     # --- tracker-only mode ---------------------------------------------------------------------
-    def _tracker_only_second(self, second: int, end: float, valid: list[TrackerMeasurement]) -> AttitudeSecond:
+    def _tracker_only_second(self, second: int, end: float, valid: Measurements) -> AttitudeSecond:
         self.coast = tracker_only(valid, self._history, self.coast, end)
-        status = Status.TRACKER_ONLY if valid else Status.NO_DATA
-        return self._publish(second, end, None, status, NAN3, np.nan, 1 if valid else 0, 0, False)
+        status = Status.TRACKER_ONLY if len(valid) else Status.NO_DATA
+        return self._publish(second, end, None, status, NAN3, np.nan, 1 if len(valid) else 0, 0, False)
 
     # --- output --------------------------------------------------------------------------------
-    def _publish(self, second, end, iv, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
-        f = self._published(iv, end) if iv is not None and self.filter is not None else self.filter
+    def _publish(self, second, end, tl, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
+        f = self._published(tl, end) if tl is not None and self.filter is not None else self.filter
         bias = f.bias if f is not None else NAN3
         cov = np.diag(f.P).copy() if f is not None else np.full(6, np.nan)
         if self.coast is not None:
             q, rate = self.coast.q, self.coast.rate
             cov[:3] = self.coast.att_var
         elif f is not None:                      # the published copy, at the end of the frame
-            q, rate = f.q, iv.rates()[iv.good][-1] - f.bias
+            q, rate = f.q, tl.last_rate - f.bias
         else:
             q, rate = None, NAN3
-        quat = canonical(q.as_quat()) if q is not None else np.full(4, np.nan)
-        return AttitudeSecond(second, end, quat, rate, bias / DEG_H, cov, nu, float(chi2), status,
+        q = canonical(np.array(q)) if q is not None else np.full(4, np.nan)
+        return AttitudeSecond(second, end, q, rate, bias / DEG_H, cov, nu, float(chi2), status,
                               int(accepted), int(rejected), reset, self.misalignment.ast2_arcsec)

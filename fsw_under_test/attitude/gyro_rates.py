@@ -43,11 +43,16 @@ class GyroCalibration:
     def axis_angles(self, d_angle: np.ndarray) -> np.ndarray:
         """Sensed increments (n, 4) -> true angles about the input axes (bias still in)."""
         d_angle = np.asarray(d_angle, float)
+        if not (self.scale_factor.any() or self.asym_scale_factor.any()):
+            return d_angle                       # what the division by 1 would give
         return d_angle / (1.0 + self.scale_factor + self.asym_scale_factor * np.sign(d_angle))
 
 
+KEY_WEIGHTS = np.array([1, 2, 4, 8])
+
+
 def _mask_key(mask: np.ndarray) -> int:
-    return int(np.dot(mask.astype(int), [1, 2, 4, 8]))
+    return int(np.dot(mask.astype(int), KEY_WEIGHTS))
 
 
 @lru_cache(maxsize=64)
@@ -68,9 +73,14 @@ def body_increments(d_angle: np.ndarray, valid: np.ndarray, cal: GyroCalibration
     NaN rows where fewer than 3 are valid."""
     d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(valid).astype(bool)
     angles = cal.axis_angles(d_angle)
+    keys = valid @ KEY_WEIGHTS                            # one integer per validity mask
+    if len(keys) and np.all(keys == keys[0]):            # the usual case: one gyro set all second
+        mask = valid[0]
+        if mask.sum() < MIN_GYROS:
+            return np.full((len(angles), 3), np.nan)
+        return (angles if mask.all() else angles[:, mask]) @ solver(cal, mask)[0].T
     out = np.full((len(angles), 3), np.nan)
-    keys = valid @ np.array([1, 2, 4, 8])                # one integer per validity mask
-    for key in (keys[:1] if np.all(keys == keys[0]) else np.unique(keys)):   # the per-pull hot path
+    for key in np.unique(keys):
         rows = keys == key
         mask = valid[np.argmax(rows)]
         if mask.sum() >= MIN_GYROS:

@@ -1,4 +1,4 @@
-"""Multiplicative EKF: attitude q_BI (scipy convention, scalar last) + body-frame gyro bias.
+"""Multiplicative EKF: attitude q_BI (scalar last, fsw_under_test.attitude.quat) + body-frame gyro bias.
 
 Error state x = [dtheta, db]: q_true = q_est * exp(dtheta) (body frame, icd/geometry.py convention)
 and b_true = b_est + db. Gyro model (Farrenkopf): omega_meas = omega + b + eta_v, b_dot = eta_u,
@@ -7,17 +7,41 @@ least-squares gyro solution both map to body axes with shape M = (G^T G)^-1. Ove
 the discrete process noise is
     Q11 = (sigma_v^2 dt + sigma_u^2 dt^3 / 3) M,  Q12 = -sigma_u^2 dt^2 / 2 M,  Q22 = sigma_u^2 dt M,
 i.e. ARW -> attitude noise, bias RW -> bias noise (and its integral into attitude). Measurement:
-z = rotvec(q_est^-1 * q_meas) = dtheta + v, H = [I 0], Joseph-form update.
+z = rotvec(q_est^-1 * q_meas) = dtheta + v, H = [I 0], Joseph-form update. The 6x6 algebra is
+numpy; the attitude and 3-vectors are plain floats (a handful of operations per step).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from fsw_under_test.attitude import quat
+from fsw_under_test.attitude.increments import Increments
 
 DEG_H = np.pi / 180.0 / 3600.0   # deg/h -> rad/s
-H = np.hstack([np.eye(3), np.zeros((3, 3))])
+EYE6 = np.eye(6)
+
+
+@lru_cache(maxsize=64)
+def _noise_basis(shape_bytes: bytes) -> np.ndarray:
+    """(3, 36): the Q11, Q12 and Q22 patterns of a noise shape, so Q is one product per step."""
+    m = np.frombuffer(shape_bytes).reshape(3, 3)
+    basis = np.zeros((3, 6, 6))
+    basis[0, :3, :3] = m
+    basis[1, :3, 3:] = basis[1, 3:, :3] = m
+    basis[2, 3:, 3:] = m
+    return basis.reshape(3, 36)
+
+
+_last_basis: list = [None, None]      # (shape array, its basis): the per-second shape is one object
+
+
+def noise_basis(shape: np.ndarray) -> np.ndarray:
+    if _last_basis[0] is not shape:
+        _last_basis[:] = shape, _noise_basis(np.ascontiguousarray(shape, float).tobytes())
+    return _last_basis[1]
 
 
 @dataclass(frozen=True)
@@ -32,61 +56,73 @@ class GyroNoise:
 
     def discrete(self, dt: float, shape: np.ndarray) -> np.ndarray:
         sv2, su2 = self.arw ** 2, self.brw ** 2
-        q = np.empty((6, 6))
-        q[:3, :3] = (sv2 * dt + su2 * dt ** 3 / 3.0) * shape
-        q[:3, 3:] = q[3:, :3] = -0.5 * su2 * dt ** 2 * shape
-        q[3:, 3:] = su2 * dt * shape
-        return self.factor * q
+        q = np.dot((sv2 * dt + su2 * dt ** 3 / 3.0, -0.5 * su2 * dt ** 2, su2 * dt), noise_basis(shape)).reshape(6, 6)
+        return q if self.factor == 1.0 else self.factor * q
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+@dataclass(frozen=True, slots=True)
+class Innovation:
+    nu: quat.Vec                  # residual rotation vector, body, rad
+    chi2: float                   # nu^T S^-1 nu, S = H P H^T + R its covariance
+    s_inv_and_y: list             # rows of [S^-1, S^-1 nu] (3 x 4), for the gain
 
 
-def compose_increments(inc: np.ndarray) -> np.ndarray:
-    """Rotation vector of exp(inc_0) * exp(inc_1) * ... to second order (BCH with the coning term
-    1/2 sum_j (sum_{i<j} inc_i) x inc_j); exact for a fixed rate axis."""
-    inc = np.atleast_2d(inc)
-    before = np.cumsum(inc, axis=0) - inc
-    return inc.sum(axis=0) + 0.5 * np.cross(before, inc).sum(axis=0)
+def inverse3(m: list[float]) -> tuple[tuple[float, ...], ...]:
+    """Inverse of a 3x3 matrix (row-major 9 floats) by its adjugate."""
+    a, b, c, d, e, f, g, h, i = m
+    co = (e * i - f * h, f * g - d * i, d * h - e * g)          # cofactors of the first row
+    det = a * co[0] + b * co[1] + c * co[2]
+    return ((co[0] / det, (c * h - b * i) / det, (b * f - c * e) / det),
+            (co[1] / det, (a * i - c * g) / det, (c * d - a * f) / det),
+            (co[2] / det, (b * g - a * h) / det, (a * e - b * d) / det))
+
+
+def _symmetric(p: np.ndarray) -> np.ndarray:
+    return 0.5 * (p + p.T)
 
 
 @dataclass
 class Mekf:
-    q: Rotation
+    q: quat.Quat         # unit q_BI
     bias: np.ndarray     # (3,) rad/s, body axes
     P: np.ndarray        # (6, 6)
     met: float           # epoch of the state
     noise: GyroNoise
 
-    def propagate(self, increments: np.ndarray, dts: np.ndarray, shape: np.ndarray) -> None:
-        """Advance by measured body increments (n, 3) over dts (n,); shape = body noise shape."""
-        dt = float(np.sum(dts))
+    def propagate(self, inc: Increments, shape: np.ndarray) -> None:
+        """Advance by a run of measured body increments (their sums); shape = body noise shape."""
+        dt = inc.t
         if dt <= 0.0:
             return
-        phi = compose_increments(np.asarray(increments) - np.outer(dts, self.bias))
-        self.q = self.q * Rotation.from_rotvec(phi)
-        phi_mat = np.eye(6)
-        phi_mat[:3, :3] = Rotation.from_rotvec(phi).as_matrix().T
-        phi_mat[:3, 3:] = -dt * (np.eye(3) - 0.5 * skew(phi))
-        self.P = phi_mat @ self.P @ phi_mat.T + self.noise.discrete(dt, shape)
-        self.P = 0.5 * (self.P + self.P.T)
+        phi = inc.rotvec(self.bias.tolist())
+        dq = quat.from_rotvec(phi)
+        self.q = quat.mul(self.q, dq)
+        r = quat.matrix(dq)                  # Phi = [[R^T, -dt (I - [phi x] / 2)], [0, I]]
+        hx, hy, hz = 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]
+        phi_mat = np.array([r[0], r[3], r[6], -dt, -dt * hz, -dt * -hy,
+                            r[1], r[4], r[7], -dt * -hz, -dt, -dt * hx,
+                            r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt,
+                            0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+                            0.0, 0.0, 0.0, 0.0, 0.0, 1.0]).reshape(6, 6)
+        p = np.dot(np.dot(phi_mat, self.P), phi_mat.T)
+        p += self.noise.discrete(dt, shape)
+        self.P = _symmetric(p)
         self.met += dt
 
-    def innovation(self, q_meas: Rotation, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(nu, S): residual rotation vector (body) and its covariance H P H^T + R."""
-        nu = (self.q.inv() * q_meas).as_rotvec()
-        return nu, self.P[:3, :3] + r
+    def innovation(self, q_meas: quat.Quat, r: tuple[float, ...]) -> Innovation:
+        """Residual of a measurement q_meas with covariance r (row-major 9 floats)."""
+        nu = quat.as_rotvec(quat.mul(quat.conj(self.q), q_meas))
+        p = self.P.tolist()
+        s_inv = inverse3([p[0][0] + r[0], p[0][1] + r[1], p[0][2] + r[2], p[1][0] + r[3], p[1][1] + r[4],
+                          p[1][2] + r[5], p[2][0] + r[6], p[2][1] + r[7], p[2][2] + r[8]])
+        y = [row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2] for row in s_inv]
+        return Innovation(nu, nu[0] * y[0] + nu[1] * y[1] + nu[2] * y[2],
+                          [[*row, yi] for row, yi in zip(s_inv, y)])
 
-    def update(self, nu: np.ndarray, s: np.ndarray, r: np.ndarray) -> None:
-        k = np.linalg.solve(s, self.P[:, :3].T).T            # P H^T S^-1 (S symmetric)
-        x = k @ nu
-        self.q = self.q * Rotation.from_rotvec(x[:3])
+    def update(self, inn: Innovation, r: np.ndarray) -> None:
+        gain = np.dot(self.P[:, :3], inn.s_inv_and_y)       # [K, x]: K = P H^T S^-1, x = K nu
+        k, x = gain[:, :3], gain[:, 3].tolist()
+        self.q = quat.mul(self.q, quat.from_rotvec((x[0], x[1], x[2])))
         self.bias = self.bias + x[3:]
-        ikh = np.eye(6) - k @ H
-        self.P = ikh @ self.P @ ikh.T + k @ r @ k.T
-        self.P = 0.5 * (self.P + self.P.T)
-
-
-def chi_square(nu: np.ndarray, s: np.ndarray) -> float:
-    return float(nu @ np.linalg.solve(s, nu))
+        ikh = np.concatenate([EYE6[:, :3] - k, EYE6[:, 3:]], axis=1)   # I - K H
+        self.P = _symmetric(np.dot(np.dot(ikh, self.P), ikh.T) + np.dot(np.dot(k, r), k.T))

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from icd.geometry import TRACKER_ALIGNMENTS
-from fsw_under_test.attitude.tracker_meas import ARCSEC, TrackerMeasurement
+from fsw_under_test.attitude import quat
+from fsw_under_test.attitude.tracker_meas import ALIGNMENT_MATRICES, ARCSEC, Measurements
 
 PAIR_PERIOD_S = 0.1           # trackers run at 10 Hz on the bus schedule
 
@@ -25,17 +25,18 @@ class MisalignmentFilter:
     estimate_body: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # rad
     pairs: int = 0
 
-    def update(self, measurements: list[TrackerMeasurement]) -> int:
-        """Feed one second's measurements (any order); returns the number of pairs used."""
-        ones = sorted((m for m in measurements if m.name == "ast1" and m.valid), key=lambda m: m.epoch)
-        twos = [m for m in measurements if m.name == "ast2" and m.valid]
-        used = 0
-        for one in ones:
-            two = min(twos, key=lambda m: abs(m.epoch - one.epoch), default=None)
-            if two is not None and abs(two.epoch - one.epoch) <= self.sync_tolerance_s:
-                self._add((one.q_nominal.inv() * two.q_nominal).as_rotvec())
-                used += 1
-        return used
+    def update(self, m: Measurements) -> int:
+        """Feed one second's valid measurements (epoch order); returns the number of pairs used."""
+        ones, twos = np.flatnonzero(m.name == "ast1"), np.flatnonzero(m.name == "ast2")
+        if not len(ones) or not len(twos):
+            return 0
+        gap = np.abs(m.epoch[twos][None, :] - m.epoch[ones][:, None])
+        nearest = np.argmin(gap, axis=1)                 # first of equals, as min() picks
+        paired = gap[np.arange(len(ones)), nearest] <= self.sync_tolerance_s
+        one, two = ones[paired], twos[nearest[paired]]
+        for z in quat.as_rotvec_rows(quat.mul_rows(quat.conj_rows(m.q_nominal[one]), m.q_nominal[two])):
+            self._add(z)
+        return len(one)
 
     def _add(self, z: np.ndarray) -> None:
         self.pairs += 1
@@ -49,4 +50,4 @@ class MisalignmentFilter:
     @property
     def ast2_arcsec(self) -> np.ndarray:
         """The estimate in AST2 axes (the ground calibration's format, Table 6)."""
-        return TRACKER_ALIGNMENTS["ast2"].inv().apply(self.estimate_body) / ARCSEC
+        return ALIGNMENT_MATRICES["ast2"].T @ self.estimate_body / ARCSEC

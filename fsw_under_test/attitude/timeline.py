@@ -3,23 +3,44 @@
 Interval k runs from sample k to sample k+1 (the previous second's last sample is carried in, so
 no time is lost at second boundaries). Its body increment comes from the gyros valid at both ends.
 Slicing [t0, t1] takes each overlapping interval's share in proportion to time (constant rate
-inside an interval) and extrapolates at the nearest good rate where no interval covers.
+inside an interval) and extrapolates at the nearest good rate where no interval covers: before the
+first good interval at its rate, after the last at its rate (those two pieces compose last, in
+that order). Slices are O(1): prefix sums over the good intervals (attitude.increments).
 """
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
 
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape
+from fsw_under_test.attitude.increments import Increments, Prefix
+
+EMPTY = Increments((0.0, 0.0, 0.0), 0.0)
 
 
-@dataclass(frozen=True)
-class ImuSample:
-    met: float               # sample time tag (MET) as this FSW build assigns it
-    gyro_angle: np.ndarray   # (4,) unwrapped accumulated angles, rad
-    gyro_valid: np.ndarray   # (4,) bool
-    rejected: bool = False   # the IMU processing's own checks rejected this sample
+@dataclass
+class ImuSamples:
+    """A batch of IMU samples, one row each."""
+    met: np.ndarray          # (n,) sample time tag (MET) as this FSW build assigns it
+    gyro_angle: np.ndarray   # (n, 4) unwrapped accumulated angles, rad
+    gyro_valid: np.ndarray   # (n, 4) bool
+    rejected: np.ndarray     # (n,) bool: the IMU processing's own checks rejected the sample
+
+    @classmethod
+    def empty(cls) -> "ImuSamples":
+        return cls(np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4), bool), np.zeros(0, bool))
+
+    def __len__(self) -> int:
+        return len(self.met)
+
+    def take(self, rows) -> "ImuSamples":
+        return ImuSamples(self.met[rows], self.gyro_angle[rows], self.gyro_valid[rows], self.rejected[rows])
+
+    def then(self, other: "ImuSamples") -> "ImuSamples":
+        return ImuSamples(np.concatenate([self.met, other.met]), np.vstack([self.gyro_angle, other.gyro_angle]),
+                          np.vstack([self.gyro_valid, other.gyro_valid]), np.concatenate([self.rejected, other.rejected]))
 
 
 @dataclass
@@ -37,47 +58,81 @@ class Intervals:
     def rates(self) -> np.ndarray:
         return self.increment / (self.end - self.start)[:, None]
 
-    def slice(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(increments (k, 3), dts (k,), noise shape (3, 3)) covering [t0, t1]."""
-        good = self.good
-        if t1 <= t0 or not good.any():
-            return np.zeros((0, 3)), np.zeros(0), np.eye(3)
-        s, e, inc, mask = self.start[good], self.end[good], self.increment[good], self.mask[good]
-        lo, hi = np.maximum(s, t0), np.minimum(e, t1)
-        use = hi > lo
-        frac = (hi - lo)[use] / (e - s)[use]
-        incs, dts = [inc[use] * frac[:, None]], [(hi - lo)[use]]
-        masks = [mask[use]]
-        rate = inc / (e - s)[:, None]
-        for gap_lo, gap_hi, row in ((t0, min(t1, s[0]), 0), (max(t0, e[-1]), t1, -1)):
-            if gap_hi > gap_lo:                  # before the first / after the last interval
-                incs.append(rate[[row]] * (gap_hi - gap_lo))
-                dts.append(np.array([gap_hi - gap_lo]))
-                masks.append(mask[[row]])
-        dts_all = np.concatenate(dts)
-        return np.vstack(incs), dts_all, self._shape(np.vstack(masks), dts_all)
 
-    def _shape(self, masks: np.ndarray, dts: np.ndarray) -> np.ndarray:
-        total = np.zeros((3, 3))
-        for m in np.unique(masks, axis=0):
-            total += dts[np.all(masks == m, axis=1)].sum() * noise_shape(m, self.cal)
-        return total / max(dts.sum(), 1e-12)
-
-
-def samples_to_arrays(samples: list[ImuSample]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    if not samples:
-        return np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4), bool)
-    return (np.array([s.met for s in samples], float), np.array([s.gyro_angle for s in samples], float),
-            np.array([s.gyro_valid for s in samples], bool))
-
-
-def build_intervals(samples: list[ImuSample], cal: GyroCalibration) -> Intervals:
+def build_intervals(samples: ImuSamples, cal: GyroCalibration) -> Intervals:
     """Intervals between consecutive samples (time order, zero-length steps dropped)."""
-    t, ang, val = samples_to_arrays(samples)
-    order = np.argsort(t, kind="stable")
-    t, ang, val = t[order], ang[order], val[order]
-    keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
-    t, ang, val = t[keep], ang[keep], val[keep]
+    t, ang, val = samples.met, samples.gyro_angle, samples.gyro_valid
+    step = np.diff(t)
+    if np.any(step <= 0):                        # out of order or repeated: sort, keep the first of equals
+        order = np.argsort(t, kind="stable")
+        t, ang, val = t[order], ang[order], val[order]
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        t, ang, val = t[keep], ang[keep], val[keep]
     both = val[1:] & val[:-1]
     return Intervals(t[:-1], t[1:], body_increments(np.diff(ang, axis=0), both, cal)
                      if len(t) > 1 else np.zeros((0, 3)), both, cal)
+
+
+class Timeline:
+    """The good intervals of one second, ready to be sliced between filter epochs."""
+
+    def __init__(self, iv: Intervals) -> None:
+        good = iv.good
+        s, e, inc, mask = (iv.start, iv.end, iv.increment, iv.mask) if good.all() else \
+            (iv.start[good], iv.end[good], iv.increment[good], iv.mask[good])
+        dt = e - s
+        self.cal, self.n = iv.cal, len(s)
+        self.start, self.end = s.tolist(), e.tolist()
+        self._inc, self._dt, self._masks = inc, dt, mask
+        self.prefix = Prefix(inc, dt)
+        self._keys = mask @ np.array([8, 4, 2, 1])              # np.unique's row order of the masks
+        self.single_shape = noise_shape(mask[0], iv.cal) if self.n and (self._keys == self._keys[0]).all() else None
+        if self.n:
+            self.first_rate = (inc[0] / dt[0]).tolist()
+            self.last_rate = (inc[-1] / dt[-1]).tolist()
+            self.last_mask = mask[-1]
+
+    def slice(self, t0: float, t1: float) -> tuple[Increments, np.ndarray]:
+        """(increment sums, noise shape) covering [t0, t1]."""
+        if t1 <= t0 or not self.n:
+            return EMPTY, np.eye(3)
+        p = bisect_right(self.end, t0)            # first interval ending after t0
+        q = bisect_left(self.start, t1) - 1       # last interval starting before t1
+        run = None
+        if p <= q:
+            run = self._piece(p, t0, t1)
+            if q > p:
+                if q > p + 1:
+                    run = run.then(self.prefix.range(p + 1, q))
+                run = run.then(self._piece(q, t0, t1))
+        for lo, hi, rate in ((t0, min(t1, self.start[0]), self.first_rate),
+                             (max(t0, self.end[-1]), t1, self.last_rate)):
+            if hi > lo:                          # extrapolated before the first / after the last
+                d = hi - lo
+                piece = Increments((rate[0] * d, rate[1] * d, rate[2] * d), d)
+                run = piece if run is None else run.then(piece)
+        if run is None:
+            return EMPTY, np.zeros((3, 3))
+        return run, self.single_shape if self.single_shape is not None else self._shape(t0, t1, run.t)
+
+    def _piece(self, i: int, t0: float, t1: float) -> Increments:
+        s, e = self.start[i], self.end[i]
+        lo, hi = max(s, t0), min(e, t1)
+        x, y, z = self._inc[i].tolist()
+        if lo == s and hi == e:
+            return Increments((x, y, z), e - s)
+        frac = (hi - lo) / (e - s)
+        return Increments((x * frac, y * frac, z * frac), hi - lo)
+
+    def _shape(self, t0: float, t1: float, total: float) -> np.ndarray:
+        """Time-weighted mean of the gyro sets' noise shapes over the slice (sets differ)."""
+        s, e = np.array(self.start), np.array(self.end)
+        lo, hi = np.maximum(s, t0), np.minimum(e, t1)
+        dts = np.where(hi > lo, hi - lo, 0.0)
+        dts[0] += max(min(t1, s[0]) - t0, 0.0)           # extrapolated before / after
+        dts[-1] += max(t1 - max(t0, e[-1]), 0.0)
+        shape = np.zeros((3, 3))
+        for key in np.unique(self._keys):
+            rows = self._keys == key
+            shape += dts[rows].sum() * noise_shape(self._masks[np.argmax(rows)], self.cal)
+        return shape / max(total, 1e-12)

@@ -1,25 +1,27 @@
-"""TrackerMessage -> body-frame attitude measurement: covariance, alignment, latency-corrected epoch.
+"""Tracker messages -> body-frame attitude measurements: covariance, alignment, latency-corrected epoch.
 
 The A-STR reports q (the nominal inertial-to-body quaternion) and the covariance diagonal in
 tracker axes as raw 16-bit counts; the flight parameters turn each term into a variance,
 var = raw * scale + bias (the Build 4.9 fix for cross-boresight terms that read 0). Noise in
 tracker axes n_T appears in body axes as A n_T with A = TRACKER_ALIGNMENTS[name] (tracker -> body),
 so R_B = A diag(var) A^T. An optional ground-calibrated misalignment m_T (tracker axes) is removed:
-q = q_reported * exp(-A m_T). Epoch = tag_met - latency.
+q = q_reported * exp(-A m_T). Epoch = tag_met - latency. A second's messages decode as one batch;
+only valid ones (status bit and a unit quaternion) become measurements.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from icd.geometry import TRACKER_ALIGNMENTS
-from icd.messages import (QUATERNION_LSB, TRACKER_COV_LSB_RAD2, TRACKER_NOMINAL_LATENCY_S, TRACKER_VALID,
-                          TrackerMessage)
+from icd.messages import QUATERNION_LSB, TRACKER_COV_LSB_RAD2, TRACKER_NOMINAL_LATENCY_S, TRACKER_VALID
+from fsw_under_test.attitude import quat
 
 ARCSEC = np.pi / 648_000.0
 QUATERNION_NORM_TOLERANCE = 1e-3
+ALIGNMENT_MATRICES = {name: rot.as_matrix() for name, rot in TRACKER_ALIGNMENTS.items()}
 
 
 @dataclass(frozen=True)
@@ -31,37 +33,63 @@ class TrackerParams:
 
 
 @dataclass(frozen=True)
-class TrackerMeasurement:
-    name: str
-    epoch: float              # MET of the measurement
-    valid: bool
-    q: Rotation               # q_BI, alignment-corrected
-    q_nominal: Rotation       # q_BI as reported (nominal optical alignment only)
-    r: np.ndarray             # (3, 3) body-frame covariance, rad^2
-    variance: np.ndarray      # (3,) tracker-axis variances, rad^2
+class Measurements:
+    """Valid tracker measurements, one row each."""
+    name: np.ndarray          # (n,) "ast1" / "ast2"
+    epoch: np.ndarray         # (n,) MET of the measurement
+    q: np.ndarray             # (n, 4) q_BI, alignment-corrected
+    q_nominal: np.ndarray     # (n, 4) q_BI as reported (nominal optical alignment only)
+    r: np.ndarray             # (n, 3, 3) body-frame covariance, rad^2
+    variance: np.ndarray      # (n, 3) tracker-axis variances, rad^2
+
+    @classmethod
+    def empty(cls) -> "Measurements":
+        return cls(np.zeros(0, "<U4"), np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 3, 3)),
+                   np.zeros((0, 3)))
+
+    def __len__(self) -> int:
+        return len(self.epoch)
 
     @property
-    def informative(self) -> bool:
+    def informative(self) -> np.ndarray:
         """The reported covariance is positive definite (no term reads 0): only such a measurement
         may initialise the filter or be forced in at a reset, since a zero variance would
         collapse a large covariance on that axis, bias error and all (AAS 06-086, Fig 15)."""
-        return bool(np.all(self.variance > 0.0))
+        return np.all(self.variance > 0.0, axis=1)
+
+    def take(self, rows) -> "Measurements":
+        return Measurements(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+    def then(self, other: "Measurements") -> "Measurements":
+        return Measurements(*(np.concatenate([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)))
 
 
-def tracker_variance(raw: tuple[int, int, int], params: TrackerParams) -> np.ndarray:
+def tracker_variance(raw: np.ndarray, params: TrackerParams) -> np.ndarray:
     var = np.asarray(raw, float) * np.asarray(params.cov_scale) + np.asarray(params.cov_bias)
     return np.maximum(var, 0.0)
 
 
-def decode_tracker(name: str, msg: TrackerMessage, params: TrackerParams) -> TrackerMeasurement:
-    q_raw = np.asarray(msg.q, float) * QUATERNION_LSB
-    norm = float(np.linalg.norm(q_raw))
-    valid = bool(msg.status & TRACKER_VALID) and abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE
-    q_nom = Rotation.from_quat(q_raw / norm) if valid else Rotation.identity()
-    a = TRACKER_ALIGNMENTS[name]
-    mis = np.asarray(params.alignment_arcsec.get(name, (0.0, 0.0, 0.0)), float) * ARCSEC
-    q = q_nom * Rotation.from_rotvec(-a.apply(mis))
-    var = tracker_variance(msg.cov, params)
-    a_mat = a.as_matrix()
-    return TrackerMeasurement(name, msg.tag_met - params.latency_s, valid, q, q_nom,
-                              a_mat @ np.diag(var) @ a_mat.T, var)
+def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerParams) -> Measurements:
+    """The valid measurements among TrackerMessage records (icd.bulk; names[i] sent records[i]),
+    in epoch order (stable: ties keep the bus order)."""
+    q_raw = records["q"] * QUATERNION_LSB
+    norm = np.sqrt(np.einsum("ij,ij->i", q_raw, q_raw))
+    rows = np.flatnonzero((records["status"] & TRACKER_VALID).astype(bool)
+                          & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE))
+    epoch = records["tag_met"][rows] - params.latency_s
+    if (epoch[1:] < epoch[:-1]).any():
+        order = np.argsort(epoch, kind="stable")
+        rows, epoch = rows[order], epoch[order]
+    names = np.asarray(names, "<U4")[rows]
+    q_nom = quat.normalise_rows(q_raw[rows] / norm[rows, None])
+    var = tracker_variance(records["cov"][rows], params)
+    q, r = np.empty_like(q_nom), np.empty((len(rows), 3, 3))
+    for name in set(names.tolist()):
+        at = names == name if len(set(names.tolist())) > 1 else slice(None)
+        a = ALIGNMENT_MATRICES[name]
+        mis = np.asarray(params.alignment_arcsec.get(name, (0.0, 0.0, 0.0)), float) * ARCSEC
+        # composing with exp(-0) only renormalises (what mul_rows would do)
+        q[at] = quat.mul_rows(q_nom[at], np.array(quat.from_rotvec(tuple((-(a @ mis)).tolist())))) \
+            if mis.any() else quat.normalise_rows(q_nom[at])
+        r[at] = (a * var[at][:, None, :]) @ a.T
+    return Measurements(names, epoch, q, q_nom, r, var)

@@ -6,44 +6,48 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from fsw_under_test.attitude.tracker_meas import TrackerMeasurement
+from fsw_under_test.attitude import quat
+from fsw_under_test.attitude.tracker_meas import Measurements
 
 RATE_WINDOW_S = 1.0
+WINDOW_TOLERANCE_S = 1e-6
 
 
 @dataclass(frozen=True)
 class Coast:
-    q: Rotation
+    q: quat.Quat
     rate: np.ndarray        # rad/s, body
     met: float
     att_var: np.ndarray     # (3,) rad^2
 
 
-def tracker_rate(measurements: list[TrackerMeasurement]) -> np.ndarray | None:
+def rate_window(m: Measurements, last: int) -> np.ndarray:
+    """Rows of m from tracker m.name[last] within the rate window before it (bool (n,))."""
+    return (m.name == m.name[last]) & (m.epoch > m.epoch[last] - RATE_WINDOW_S - WINDOW_TOLERANCE_S)
+
+
+def tracker_rate(m: Measurements) -> np.ndarray | None:
     """Body rate from >= 2 measurements of one tracker (time order), None if fewer."""
-    if len(measurements) < 2:
+    if len(m) < 2:
         return None
-    last = measurements[-1]
-    t = np.array([m.epoch - last.epoch for m in measurements])
-    rv = np.array([(last.q.inv() * m.q).as_rotvec() for m in measurements])
+    t = m.epoch - m.epoch[-1]
+    rv = quat.as_rotvec_rows(quat.mul_rows(quat.conj_rows(m.q[-1]), m.q))
     tc = t - t.mean()
     return (tc @ (rv - rv.mean(axis=0))) / (tc @ tc)
 
 
-def tracker_only(valid: list[TrackerMeasurement], history: list[TrackerMeasurement],
-                 previous: Coast | None, end: float) -> Coast | None:
+def tracker_only(valid: Measurements, history: Measurements, previous: Coast | None, end: float) -> Coast | None:
     """The tracker-only estimate at `end`; coasting on `previous` when no measurement is valid."""
-    if not valid:
+    if not len(valid):
         if previous is None:
             return None
         dt = end - previous.met
-        return Coast(previous.q * Rotation.from_rotvec(previous.rate * dt), previous.rate, end, previous.att_var)
-    latest = valid[-1]
-    same = [m for m in history + valid if m.name == latest.name and m.epoch > latest.epoch - RATE_WINDOW_S - 1e-6]
-    rate = tracker_rate(same)
+        return Coast(quat.mul(previous.q, quat.from_rotvec(tuple((previous.rate * dt).tolist()))),
+                     previous.rate, end, previous.att_var)
+    both = history.then(valid)
+    rate = tracker_rate(both.take(rate_window(both, len(both) - 1)))
     if rate is None:
         rate = previous.rate if previous is not None else np.zeros(3)
-    q = latest.q * Rotation.from_rotvec(rate * (end - latest.epoch))
-    return Coast(q, rate, end, np.diag(latest.r).copy())
+    q = quat.mul(tuple(valid.q[-1].tolist()), quat.from_rotvec(tuple((rate * (end - valid.epoch[-1])).tolist())))
+    return Coast(q, rate, end, np.diag(valid.r[-1]).copy())

@@ -1,0 +1,62 @@
+"""Link bookkeeping every build shares, one second at a time: duplicate pulls and tracker messages
+dropped, sequence gaps counted as lost frames, pulls whose embedded S-SIRU CRC fails counted."""
+from __future__ import annotations
+
+import binascii
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from icd.bulk import decode_records, message_dtype
+from icd.messages import ImuMessage, ImuPull
+
+TRACKER_SEQ_MODULUS = 256
+IMU_AT = message_dtype(ImuPull).fields["imu"][1]            # the S-SIRU message inside an IMU_PULL
+IMU_BODY = slice(IMU_AT, IMU_AT + ImuMessage.size() - 2)   # what its CRC covers
+
+
+@dataclass
+class LinkBook:
+    last_pull_seq: int | None = None
+    last_tracker_seq: dict[int, int] = field(default_factory=dict)   # per tracker CAN id
+    lost: int = 0
+    embedded_corrupt: int = 0
+
+    def pulls(self, messages: list[bytes]) -> np.ndarray:
+        """ImuPull records of the pulls to process, from their checked messages: a pull_seq not
+        above every earlier one is a duplicate (or a late copy: already processed); then those
+        whose S-SIRU message fails its own CRC are counted out."""
+        pulls = decode_records(ImuPull, messages)
+        seq = pulls["pull_seq"].astype(np.int64)
+        if not len(seq):
+            return pulls
+        last = -1 if self.last_pull_seq is None else self.last_pull_seq
+        highest = np.maximum.accumulate(np.concatenate([[last], seq[:-1]]))   # before each pull
+        fresh = seq > highest
+        gaps = seq[fresh] - highest[fresh] - 1
+        if self.last_pull_seq is None:
+            gaps[0] = 0                          # the first pull seen starts the count
+        self.lost += int(gaps.sum())
+        self.last_pull_seq = int(max(highest[-1], seq[-1]))
+        crc = np.array([binascii.crc_hqx(m[IMU_BODY], 0xFFFF) for m in messages], np.uint16)
+        good = crc == pulls["imu"]["crc"]
+        self.embedded_corrupt += int(np.count_nonzero(fresh & ~good))
+        return pulls[fresh & good]
+
+    def trackers(self, can_ids: np.ndarray, seq: np.ndarray) -> np.ndarray:
+        """bool mask of the tracker messages to process: a repeat of its tracker's previous seq is
+        a duplicate; a jump counts the messages missed (mod 256)."""
+        keep = np.ones(len(seq), bool)
+        for can_id in np.unique(can_ids).tolist():
+            rows = np.flatnonzero(can_ids == can_id)
+            s = seq[rows].astype(np.int64)
+            last = self.last_tracker_seq.get(can_id)
+            previous = np.concatenate([[-1 if last is None else last], s[:-1]])
+            repeat = s == previous
+            gaps = (s - previous - 1) % TRACKER_SEQ_MODULUS
+            if last is None:
+                gaps[0] = 0
+            self.lost += int(gaps[~repeat].sum())
+            self.last_tracker_seq[can_id] = int(s[-1])
+            keep[rows[repeat]] = False
+        return keep

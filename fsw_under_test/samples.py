@@ -1,0 +1,67 @@
+"""The count-based 50 Hz path (Build 4.9 and ours) and the second's FSW_SAMPLE records.
+
+Each new message is paired with the new one before it (carried across seconds): dt from the IMU
+time tags, rate = dTheta / dt from the gyros valid in both; no gaps, a skip's dTheta spans its dt.
+Stale pulls carry no rate and are never rejected.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
+from fsw_under_test.imu import Observations
+from icd.bulk import empty
+from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample
+
+NOMINAL_GYROS = GyroCalibration()   # the 50 Hz path uses the nominal axes, as the paper's rates do
+U8_MAX = 255
+
+
+def body_rates(d_angle: np.ndarray, dt: np.ndarray | float, valid: np.ndarray) -> np.ndarray:
+    """Least-squares body rates (n, 3) from gyro angle increments (n, 4) over dt, using the gyros
+    valid (n, 4) in both messages, on the nominal axes; NaN rows where fewer than 3 are valid."""
+    return body_increments(d_angle, valid, NOMINAL_GYROS) / np.reshape(dt, (-1, 1))
+
+
+class CountRates:
+    """The 50 Hz rates of each second's new messages; keeps the last new message for the next."""
+
+    def __init__(self) -> None:
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None   # IMU time, angles, valid
+
+    def rates(self, obs: Observations) -> tuple[np.ndarray, np.ndarray]:
+        """Body rates (n, 3) and IMU-clock dt (n,) of the pulls; NaN where stale or first."""
+        rates, dts = np.full((len(obs), 3), np.nan), np.full(len(obs), np.nan)
+        new = np.flatnonzero(obs.is_new)
+        if not len(new):
+            return rates, dts
+        time, angle, valid = obs.imu_time[new], obs.gyro_angle[new], obs.gyro_valid[new]
+        if self._last is not None:
+            t0, a0, v0 = self._last
+            rows = new
+            before = (np.concatenate([[t0], time[:-1]]), np.vstack([a0, angle[:-1]]), np.vstack([v0, valid[:-1]]))
+        else:                                    # the run's first message has no rate
+            rows, time, angle, valid = new[1:], time[1:], angle[1:], valid[1:]
+            before = (obs.imu_time[new[:-1]], obs.gyro_angle[new[:-1]], obs.gyro_valid[new[:-1]])
+        self._last = (float(obs.imu_time[new[-1]]), obs.gyro_angle[new[-1]], obs.gyro_valid[new[-1]])
+        if len(rows):
+            dts[rows] = time - before[0]
+            rates[rows] = body_rates(angle - before[1], dts[rows], valid & before[2])
+        return rates, dts
+
+
+def count_based_samples(obs: Observations, rates: np.ndarray, dts: np.ndarray, tags: np.ndarray) -> np.ndarray:
+    """FswSample records of the 50 Hz path: every pull tagged, rate where one was computed."""
+    rated = ~np.isnan(rates[:, 0])
+    flags = np.where(obs.is_new, SAMPLE_NEW, SAMPLE_STALE) | SAMPLE_TAG_VALID \
+        | np.where(obs.n_skipped > 0, SAMPLE_SKIPPED, 0) | np.where(rated, SAMPLE_RATE_VALID, 0)
+    return sample_records(obs.pull_seq, flags, np.minimum(obs.n_skipped, U8_MAX), tags,
+                          np.where(rated, dts, np.nan), rates)
+
+
+def sample_records(pull_seq, flags, n_skipped, time_tag, dt, rate) -> np.ndarray:
+    """FswSample records (CRC unset: the runtime fills it when it sends them)."""
+    out = empty(FswSample, len(pull_seq))
+    out["pull_seq"], out["flags"], out["n_skipped"] = pull_seq, flags, n_skipped
+    out["time_tag"], out["dt"], out["rate"] = time_tag, dt, rate
+    return out

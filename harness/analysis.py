@@ -8,7 +8,7 @@ from pathlib import Path
 
 from harness.profile import Profile, ProfileError, parse_profile
 from harness.recording import Event, RunReader, SecondRecord
-from harness.recording.batch import RecordBatch
+from harness.recording.batch import RecordBatch, batches
 from harness.report import SERIES_FILE, FigureData, RecordingInfo, SeriesWriter, write_reports
 from harness.scoring import Scorer, ScoringSetup, Summary
 
@@ -61,6 +61,15 @@ class RunAnalysis:
         else:
             self.series.path.unlink(missing_ok=True)
         return summary, paths
+
+
+def score_recording(mcap_path: Path, setup: ScoringSetup) -> Summary:
+    """Only the Summary of a recording (no reports), batched as the analysis batches."""
+    reader = RunReader(mcap_path)
+    scorer = Scorer(setup)
+    for batch in batches(reader.records(), BATCH_FRAMES):
+        scorer.add(batch)
+    return scorer.summary(reader.events, reader.complete)
 
 
 def analyse_recording(mcap_path: Path, out_dir: Path) -> tuple[Summary, dict[str, Path]]:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from harness.recorder import RunRecorder
+from harness.recording import Frames, RunRecorder, SecondRecord
 from harness.scenario import SecondTruth
 from icd.messages import QUATERNION_LSB, FswAttitude, FswAttitudeCov
 
@@ -75,11 +75,12 @@ def record_attitude(path, r: AttitudeRun, profile_text: str = "[run]\nname = 'sy
     with RunRecorder(path, meta) as rec:
         for i in range(r.seconds):
             second = START + i
-            rec.truth(_truth(second))
             epoch = second + EPOCH_OFFSET
-            rec.message("/fsw/attitude", FswAttitude(second, int(status[i]), int(flags[i]), r.accepted, r.rejected,
-                                                     epoch, est_quaternion(epoch, att_err[i]), (0.0, OMEGA, 0.0),
-                                                     tuple(BIAS_TRUTH + bias_err[i])), second + 1.0)
-            rec.message("/fsw/attitude_cov", FswAttitudeCov(second, tuple(r.cov), (1e-5, -2e-5, 3e-5), float(chi2[i]),
-                                                            tuple(MIS_TRUTH + r.mis_error)), second + 1.0)
-        rec.event("stopped", START + r.seconds, second=START + r.seconds - 1)
+            att = FswAttitude(second, int(status[i]), int(flags[i]), r.accepted, r.rejected, epoch,
+                              est_quaternion(epoch, att_err[i]), (0.0, OMEGA, 0.0), tuple(BIAS_TRUTH + bias_err[i]))
+            cov = FswAttitudeCov(second, tuple(r.cov), (1e-5, -2e-5, 3e-5), float(chi2[i]), tuple(MIS_TRUTH + r.mis_error))
+            rec.write(SecondRecord(second, _truth(second), up=Frames(
+                np.full(1, -1, np.int16), [b"\x00"], np.full(1, second + 1.0), np.zeros(1), np.full(1, 1.7e9 + i),
+                np.zeros(1, np.uint8)), messages=[("/fsw/attitude", second + 1.0, att),
+                                                  ("/fsw/attitude_cov", second + 1.0, cov)]))
+        rec.event("stopped", START + r.seconds, START + r.seconds, second=START + r.seconds - 1)

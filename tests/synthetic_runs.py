@@ -10,14 +10,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harness.recorder import RunRecorder
+from harness.analysis import score_recording
+from harness.profile import ProfileError, parse_profile
+from harness.recording import FAULTS, Frames, RunReader, RunRecorder, SecondRecord
 from harness.scenario import SecondTruth
-from icd.framing import Frame
+from harness.scoring import ScoringSetup, Summary
+from icd.bulk import to_records
 from icd.messages import (SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID,
                           FswSample, FswSecond)
 
 START = 10_000
 OMEGA, BETA = 1.0e-3, 2.0e-5      # rad/s, rad/s^2 (about y)
+META = {"profile_text": "[run]\nname = 'synthetic'\nduration_s = 1.0\n", "profile_name": "synthetic",
+        "fsw": "perfect", "link": "serial", "clock": "virtual", "seed": "7", "start_met": str(START)}
 
 
 @dataclass
@@ -51,7 +56,7 @@ def sample_met(index: np.ndarray) -> np.ndarray:
     return START + 0.005 + 0.01 * np.asarray(index, float)
 
 
-def _truth(s: Synthetic, second: int, pos, met, idx) -> SecondTruth:
+def truth_of(s: Synthetic, second: int, pos, met, idx) -> SecondTruth:
     sel = (met > second) & (met <= second + 1.0 + 1e-9)
     msg = np.arange(idx.max() + 3)
     msel = (sample_met(msg) >= second) & (sample_met(msg) < second + 1)
@@ -70,7 +75,7 @@ def _truth(s: Synthetic, second: int, pos, met, idx) -> SecondTruth:
         att_rate=np.tile([0, OMEGA, 0], (10, 1)), gyro_bias_deg_h=np.array([0.55, -0.04, 0.04, -0.03]))
 
 
-def _fsw_samples(s: Synthetic, pos, idx):
+def fsw_samples(s: Synthetic, pos, idx):
     """What a perfect FSW reports (plus the configured offsets): rate over its own previous new."""
     prev_new = None
     for p in pos:
@@ -90,27 +95,50 @@ def _fsw_samples(s: Synthetic, pos, idx):
         yield p, FswSample(int(p), flags, 1 if p in s.skip else 0, tag, 0.01, rate)
 
 
-def record(path, s: Synthetic, stop: bool = True, fsw_counts_offset: int = 0, fsw_stale_scale: int = 1) -> None:
-    """The FSW reports stale * fsw_stale_scale + fsw_counts_offset stale pulls, 2 corrupted frames."""
+def fault_frames(faults: list[str], met: float) -> Frames:
+    n = len(faults)
+    return Frames(np.full(n, -1, np.int16), [b"\x01\x02\x00"] * n, np.full(n, met), np.zeros(n),
+                  np.full(n, 1.7e9), np.array([FAULTS.index(f) for f in faults], np.uint8))
+
+
+def records(s: Synthetic, fsw_counts_offset: int = 0, fsw_stale_scale: int = 1) -> list[SecondRecord]:
+    """The FSW reports stale * fsw_stale_scale + fsw_counts_offset stale pulls, 2 corrupted frames;
+    the injected faults ride on the first second's downlink."""
     pos, met, idx = s.pulls()
-    samples = dict(_fsw_samples(s, pos, idx))
-    meta = {"profile_text": "[run]\nname = 'synthetic'\n", "profile_name": "synthetic", "fsw": "perfect",
-            "link": "serial", "clock": "virtual", "seed": "7", "start_met": str(START)}
-    with RunRecorder(path, meta) as rec:
-        stale = skipped = 0
-        for second in range(START, START + s.seconds):
-            truth = _truth(s, second, pos, met, idx)
-            rec.truth(truth)
-            for p, m in zip(truth.pull_seq, truth.pull_met):
-                if p in samples:
-                    rec.message("/fsw/sample", samples[p], float(m))
-            stale += int(truth.pull_stale.sum())
-            skipped += int(truth.pull_skipped.sum())
-            rec.message("/fsw/second", FswSecond(second, s.messages.get(second, 100), 0,
-                                                 stale * fsw_stale_scale + fsw_counts_offset,
-                                                 skipped, 0, 2, 0, -50.0, 200.0), second + 1.0)
-            rec.flush()
-        for i, fault in enumerate(s.faults):
-            rec.frame("down", "serial", Frame(None, b"\x01\x02"), START + 0.5 + i * 0.01, 0.0, 0.0, fault=fault)
+    samples = dict(fsw_samples(s, pos, idx))
+    out, stale, skipped = [], 0, 0
+    for second in range(START, START + s.seconds):
+        truth = truth_of(s, second, pos, met, idx)
+        stale += int(truth.pull_stale.sum())
+        skipped += int(truth.pull_skipped.sum())
+        report = FswSecond(second, s.messages.get(second, 100), 0, stale * fsw_stale_scale + fsw_counts_offset,
+                           skipped, 0, 2, 0, -50.0, 200.0)
+        down = fault_frames(s.faults, START + 0.5) if second == START else Frames.empty()
+        up = Frames(np.full(1, -1, np.int16), [b"\x00"], np.full(1, second + 1.0), np.zeros(1),
+                    np.full(1, 1.7e9 + (second - START) * 0.01), np.zeros(1, np.uint8))
+        out.append(SecondRecord(second, truth, down, up,
+                                samples=to_records(FswSample, [samples[p] for p in truth.pull_seq if p in samples]),
+                                messages=[("/fsw/second", second + 1.0, report)]))
+    return out
+
+
+def record(path, s: Synthetic, stop: bool = True, **kw) -> None:
+    with RunRecorder(path, META) as rec:
+        for r in records(s, **kw):
+            rec.write(r)
         if stop:
-            rec.event("stopped", START + s.seconds, second=START + s.seconds - 1)
+            rec.event("stopped", START + s.seconds, START + s.seconds, second=START + s.seconds - 1)
+
+
+def score(path, criteria=(), warmup_s: float = 0.0) -> Summary:
+    """The recording scored the way `hil report` scores it (harness.analysis), with this warm-up;
+    the attitude warm-up is the recorded profile's."""
+    meta = RunReader(path).read_metadata()
+    start = float(meta.get("start_met", START))
+    try:
+        attitude_warmup = parse_profile(meta.get("profile_text", ""), "recording").scoring.attitude_warmup_s
+    except ProfileError:
+        attitude_warmup = None
+    return score_recording(path, ScoringSetup(start, warmup_s, attitude_warmup, criteria, meta.get("profile_name", ""),
+                                              meta.get("fsw", ""), meta.get("link", ""), meta.get("clock", ""),
+                                              int(meta.get("seed", 0))))

@@ -1,11 +1,12 @@
-"""RunRecorder -> MCAP -> load_run round trip, Foxglove-readable JSON channels, crash recovery."""
+"""RunRecorder -> MCAP -> RunReader round trip, the documented block layout decoded independently,
+standard readers, Foxglove-readable JSON channels, and what a killed recorder leaves."""
 from __future__ import annotations
 
-import base64
 import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -13,162 +14,183 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.exceptions import EndOfFile
-from mcap.reader import NonSeekingReader, make_reader
+from hypothesis import given, settings, strategies as st
+from mcap.reader import make_reader
 
-from harness import run_data
-from harness.mcap_scan import scan_mcap
-from harness.recorder import RunRecorder
-from harness.run_data import load_run
-from icd.framing import Frame
-from icd.messages import FswSample, FswSecond, Hello, ImuMessage, ImuPull, TrackerMessage
-from synthetic_runs import BETA, OMEGA, START, Synthetic, record, sample_met
+from harness.recording import Frames, RunReader, RunRecorder, SecondRecord
+from harness.recording.blocks import ENCODING, BlockLayout
+from harness.recording.layout import BLOCK_TOPICS, FRAMES
+from icd.bulk import to_records
+from icd.messages import Ack, FswAttitude, FswSample, FswSecond, Hello, ImuMessage, ImuPull, Sync, TrackerMessage
+from synthetic_runs import META, START, Synthetic, record, records
 
 ROOT = Path(__file__).resolve().parents[1]
 IMU = ImuMessage(7, 0xFF, 2, 12_345, (1, 2, 65_535, 4), (5, 6, 7, 8))
 
 
-def _write_bus(rec: RunRecorder) -> None:
-    rec.frame("down", "serial", Frame(None, b"\x00\x01\xfe"), START + 0.01, 0.5, 1.7e9)
-    rec.frame("up", "canfd", Frame(0x200, bytes(range(48)), True), START + 0.02, 0.51, 1.7e9 + 0.25, fault="corrupt")
-    rec.message("/bus/imu_pull", ImuPull(1, START + 0.01, IMU.encode()), START + 0.01)
-    rec.message("/bus/imu_pull", ImuPull(2, START + 0.02, b"\xff" * 24), START + 0.02)   # does not decode
-    rec.message("/bus/ast1", TrackerMessage(3, 1, START + 0.1, (1, -2, 3, 1 << 30), (9, 8, 7)), START + 0.2)
-    rec.message("/fsw/hello", Hello(b"build49 v1".ljust(24, b"\0")), START)
-    rec.message("/fsw/sample", FswSample(1, 0x31, 0, START + 0.0055, 0.01, (0.5, -0.25, 1e-3)), START + 0.01)
-    rec.message("/fsw/second", FswSecond(START, 99, 3, 1, 2, 3, 4, 5, math.nan, 200.0), START + 1)
-    rec.event("fsw_ready", START, name="build49")
-    rec.pacing(START + 0.01, 2.5e-4, math.nan)
+def full_record(second: int) -> SecondRecord:
+    """A record with every kind of content, the truth from synthetic_runs."""
+    r = records(Synthetic(seconds=1))[0]
+    r.second, r.truth.second = second, second
+    r.down = Frames(np.array([-1, -1], np.int16), [b"\x02\x01\x00", b"\x05" * 40 + b"\x00"], np.array([1.5, 2.5]),
+                    np.array([0.5, 1.5]), np.array([1.7e9, 1.7e9 + 1]), np.array([0, 1], np.uint8))
+    r.pulls = to_records(ImuPull, [ImuPull(1, START + 0.01, IMU.encode()), ImuPull(2, START + 0.02, IMU.encode())])
+    r.trackers = {"ast1": to_records(TrackerMessage, [TrackerMessage(3, 1, START + 0.1, (1, -2, 3, 1 << 30), (9, 8, 7))])}
+    r.samples = to_records(FswSample, [FswSample(1, 0x31, 0, START + 0.0055, 0.01, (0.5, -0.25, 1e-3))])
+    r.messages = [("/harness/sync", second + 1.0, Sync(second)), ("/fsw/hello", second + 1.0, Hello(b"b49".ljust(24, b"\0"))),
+                  ("/fsw/second", second + 1.0, FswSecond(second, 99, 3, 1, 2, 3, 4, 5, math.nan, 200.0)),
+                  ("/fsw/attitude", second + 1.0, FswAttitude(second, 7, 0, 1, 0, second + 1.0, (0, 0, 0, 1 << 30),
+                                                              (0.0, 5e-4, 0.0), (0.1, -0.2, math.inf))),
+                  ("/fsw/ack", second + 1.0, Ack(second))]
+    return r
 
 
-def test_round_trip_bus_messages_and_metadata(tmp_path):
+def assert_same(a: SecondRecord, b: SecondRecord) -> None:
+    assert a.second == b.second
+    for name in ("pulls", "samples"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
+    assert {k: v.tobytes() for k, v in a.trackers.items()} == {k: v.tobytes() for k, v in b.trackers.items()}
+    for direction in ("down", "up"):
+        x, y = getattr(a, direction), getattr(b, direction)
+        assert x.data == y.data and x.can_id.tolist() == y.can_id.tolist() and x.fault.tolist() == y.fault.tolist()
+        for f in ("met", "imu_clock", "wall"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+    assert [(t, m) for t, _, m in a.messages if not isinstance(m, FswAttitude)] == \
+        [(t, m) for t, _, m in b.messages if not isinstance(m, FswAttitude)]
+    att_a, att_b = a.of_type(FswAttitude), b.of_type(FswAttitude)
+    assert [m.bias[:2] for m in att_a] == [m.bias[:2] for m in att_b]       # inf is written as null: NaN back
+    assert all(math.isnan(m.bias[2]) for m in att_b)
+    for f in ("pull_seq", "pull_met", "pull_index", "msg_body_angle", "msg_sample_met", "att_q", "trk_epoch_met"):
+        np.testing.assert_array_equal(getattr(a.truth, f), getattr(b.truth, f))
+    assert a.truth.trk_name == b.truth.trk_name and a.truth.messages_in_second == b.truth.messages_in_second
+
+
+def test_round_trip_every_field_and_the_metadata(tmp_path):
     path = tmp_path / "run.mcap"
-    with RunRecorder(path, {"profile_text": "[run]\nname = 'x'\n", "fsw": "build49", "seed": "3"}) as rec:
-        _write_bus(rec)
-    run = load_run(path)
-    assert run.complete
-    frames = run.table("/bus/frames")
-    assert [base64.b64decode(d) for d in frames["data"]] == [b"\x00\x01\xfe", bytes(range(48))]
-    assert np.isnan(frames["can_id"][0]) and frames["can_id"][1] == 0x200
-    assert frames["is_fd"].tolist() == [False, True] and frames["fault"].tolist() == ["", "corrupt"]
-    assert frames.log_time.tolist() == pytest.approx([START + 0.01, START + 0.02], abs=1e-9)
-    assert frames.publish_time[1] == pytest.approx(1.7e9 + 0.25, abs=1e-6)
-    pulls = run.table("/bus/imu_pull")
-    assert pulls["imu_message.time_tag"][0] == 12_345 and pulls["imu_message.gyro"][0].tolist() == [1, 2, 65_535, 4]
-    assert np.isnan(pulls["imu_message.time_tag"][1])            # the corrupt one decoded to null
-    sample = run.table("/fsw/sample")
-    assert sample["time_tag"][0] == START + 0.0055 and sample["rate"][0].tolist() == [0.5, -0.25, np.float32(1e-3)]
-    second = run.table("/fsw/second")
-    assert second["messages"][0] == 99 and np.isnan(second["drift_ppm"][0]) and second["drift_period"][0] == 200.0
-    assert run.table("/bus/ast1")["q"][0].tolist() == [1, -2, 3, 1 << 30]
-    assert run.table("/fsw/hello")["text"][0] == "build49 v1"
-    assert run.table("/run/events")["details"][0] == {"name": "build49"}
-    assert np.isnan(run.table("/run/pacing")["fsw_latency"][0])
-    assert run.metadata == {"profile_text": "[run]\nname = 'x'\n", "fsw": "build49", "seed": "3"}
-    assert set(run.versions) == {"python", "numpy", "python-can", "mcap", "messenger-hil"}
+    written = [full_record(START + k) for k in range(70)]          # spans several intervals
+    with RunRecorder(path, {**META, "fsw": "build49"}) as rec:
+        for r in written:
+            rec.write(r)
+        rec.event("stopped", START + 70.0, START + 70, second=START + 69)
+    reader = RunReader(path)
+    back = list(reader.records())
+    assert reader.complete and len(back) == 70
+    for a, b in zip(written, back):
+        assert_same(a, b)
+    assert [(e.kind, e.details) for e in reader.events] == [("stopped", {"second": START + 69})]
+    assert reader.metadata["fsw"] == "build49" and reader.metadata["profile_text"] == META["profile_text"]
+    assert set(reader.versions) == {"python", "numpy", "python-can", "mcap", "messenger-hil"}
 
 
-def test_truth_rows_round_trip_with_joins(tmp_path):
+def decode_block(schema: dict, data: bytes) -> tuple[int, list[int], list[dict]]:
+    """docs/RECORDING.md's layout, decoded from the schema JSON alone (no harness code)."""
+    first, frames = struct.unpack_from("<II", data)
+    rows = list(struct.unpack_from(f"<{frames}I", data, 8))
+    (width,) = struct.unpack_from("<H", data, 8 + 4 * frames)
+    size, n = schema["itemsize"] + width, sum(rows)
+    matrix = data[10 + 4 * frames:]
+    assert len(matrix) == size * n
+    out = []
+    for i in range(n):
+        raw = bytes(matrix[k * n + i] for k in range(size))
+        row = {}
+        for f in schema["fields"]:
+            if "fields" in f:              # nested record: keep its bytes
+                continue
+            count = int(np.prod(f["shape"])) if f["shape"] else 1
+            row[f["name"]] = np.frombuffer(raw, f["type"], count, f["offset"]).tolist()
+        if schema["bytes_field"]:
+            row["data"] = raw[schema["itemsize"]:]
+        out.append(row)
+    return first, rows, out
+
+
+def test_blocks_decode_from_the_documented_layout_with_the_standard_reader(tmp_path):
     path = tmp_path / "run.mcap"
-    record(path, Synthetic(seconds=3, stale={150}, skip={149}))
-    run = load_run(path)
-    pulls, msgs = run.table("/truth/pull"), run.table("/truth/imu_message")
-    assert len(pulls) == 300 and pulls["stale"].sum() == 1 and pulls["skipped"].sum() == 1
-    np.testing.assert_allclose(pulls["sample_met"], sample_met(pulls["index"]), atol=1e-12)
-    assert (pulls["time_tag"] == (pulls["index"] * 2500) % 65536).all()
-    t = msgs["sample_met"][1:] - START
-    expected = OMEGA + BETA * (t + (t - 0.01))           # mean rate over the previous 10 ms
-    np.testing.assert_allclose(msgs["rate"][1:, 1], expected, rtol=1e-9)
-    assert np.isnan(msgs["rate"][0]).all()
-    assert run.table("/truth/second")["second"].tolist() == [START, START + 1, START + 2]
-    assert run.table("/truth/tracker")["name"].tolist()[:2] == ["ast1", "ast2"]
-    assert run.table("/truth/attitude")["q"].shape == (30, 4)
+    written = [full_record(START + k) for k in range(3)]
+    with RunRecorder(path, META) as rec:
+        for r in written:
+            rec.write(r)
+    seen = set()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            seen.add(channel.topic)
+            if channel.message_encoding != ENCODING:
+                continue
+            layout = json.loads(schema.data)
+            first, rows, decoded = decode_block(layout, message.data)
+            assert first == START and len(rows) == 3 and message.sequence == START
+            if channel.topic == "/bus/down/frames":
+                assert [r["met"] for r in decoded] == [[1.5], [2.5]] * 3
+                assert [r["data"][:r["length"][0]] for r in decoded] == [d for w in written for d in w.down.data]
+            if channel.topic == "/truth/pull":
+                assert [r["pull_seq"][0] for r in decoded] == [p for w in written for p in w.truth.pull_seq.tolist()]
+            if channel.topic == "/fsw/sample":
+                assert decoded[0]["time_tag"] == [START + 0.0055] and decoded[0]["rate"][1] == -0.25
+    assert seen >= set(BLOCK_TOPICS) - {"/bus/ast2", "/run/pacing"} | {"/fsw/second", "/fsw/attitude", "/truth/second"}
 
 
-def test_file_is_strict_json_foxglove_readable(tmp_path):
+def test_json_channels_are_strict_json_with_required_fields(tmp_path):
     path = tmp_path / "run.mcap"
-    with RunRecorder(path, {}) as rec:
-        _write_bus(rec)
+    with RunRecorder(path, META) as rec:
+        rec.write(full_record(START))
+        rec.event("fsw_ready", START, START, name="build49")
     count = 0
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            assert (schema.encoding, channel.message_encoding) == ("jsonschema", "json")
-            assert json.loads(schema.data)["type"] == "object"
+            if channel.message_encoding != "json":
+                continue
+            assert schema.encoding == "jsonschema"
+            spec = json.loads(schema.data)
             row = json.loads(message.data, parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
-            assert isinstance(row, dict)
+            assert spec["type"] == "object" and set(spec["required"]) <= set(row)
             count += 1
-    assert count == 10
+    assert count == 7          # truth second, sync, hello, FSW second, attitude, ack, event
 
 
-def test_topic_carries_one_message_type_and_close_is_idempotent(tmp_path):
-    rec = RunRecorder(tmp_path / "run.mcap", {})
-    rec.message("/fsw/sample", FswSample(1, 0, 0, 0.0, 0.0, (0.0, 0.0, 0.0)), 1.0)
-    with pytest.raises(ValueError, match="/fsw/sample"):
-        rec.message("/fsw/sample", FswSecond(1, 1, 1, 1, 1, 1, 1, 1, 1.0, 1.0), 1.0)
-    rec.close()
-    rec.close()
-    rec.flush()
-    assert load_run(tmp_path / "run.mcap").complete
-
-
-def test_fast_and_json_decoders_agree(tmp_path):
-    path = tmp_path / "run.mcap"
-    record(path, Synthetic(seconds=2, faults=["corrupt", ""]))
-    for ch in scan_mcap(path).channels.values():
-        if ch.topic == "/run/events":        # free-form details: json path by design
-            continue
-        fast = run_data._fast_columns(ch.data, json.loads(ch.data[0]))
-        assert fast is not None, ch.topic
-        slow = run_data._json_columns(ch.data)
-        assert fast.keys() == slow.keys()
-        for name in fast:
-            a, b = fast[name], slow[name]
-            if a.dtype == object:
-                assert a.tolist() == b.tolist()
-            else:
-                np.testing.assert_array_equal(a, b.astype(a.dtype))
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 20), min_size=1, max_size=8), st.data())
+def test_block_codec_round_trips_any_rows_and_frames(counts, data):
+    layout = BlockLayout("t", FRAMES.dtype, "data")
+    n = sum(counts)
+    rows = np.zeros(n, FRAMES.dtype)
+    rows["met"] = data.draw(st.lists(st.floats(allow_nan=False), min_size=n, max_size=n))
+    payload = data.draw(st.lists(st.binary(max_size=70), min_size=n, max_size=n))
+    rows["length"] = [len(p) for p in payload]
+    first, back_counts, back, padded = layout.decode(layout.encode(12_345, counts, rows, payload))
+    assert first == 12_345 and back_counts.tolist() == counts
+    assert back.tobytes() == rows.tobytes()
+    assert [p[:n] for p, n in zip(padded, rows["length"].tolist())] == payload
 
 
 CHILD = textwrap.dedent("""
     import sys, time
     sys.path[:0] = [{root!r}, {tests!r}]
-    from synthetic_runs import Synthetic, _truth
-    from harness.recorder import RunRecorder
-    s = Synthetic(seconds=60)
-    pos, met, idx = s.pulls()
+    from synthetic_runs import Synthetic, records
+    from harness.recording import RunRecorder
     rec = RunRecorder({path!r}, {{}})
-    for n in range(s.seconds):
-        t = _truth(s, 10_000 + n, pos, met, idx)
-        rec.truth(t)
-        rec.flush()
-        print(n, flush=True)
-        if n >= {flushed}:
-            rec.truth(_truth(s, 10_001 + n, pos, met, idx))   # logged, never flushed
+    for r in records(Synthetic(seconds=40)):
+        rec.write(r)
+        rec.flush() if r.second < 10_000 + {flushed} else None
+        print(r.second - 10_000, flush=True)
+        if r.second - 10_000 >= {flushed} + 3:
             time.sleep(60)
 """)
 
 
-def test_killed_recorder_loses_at_most_the_last_second(tmp_path):
+def test_killed_recorder_keeps_every_flushed_frame_and_standard_readers_read_them(tmp_path):
+    """A SIGKILL loses only what was not flushed (the recorder flushes about once a second)."""
     path, flushed = tmp_path / "killed.mcap", 5
     code = CHILD.format(root=str(ROOT), tests=str(ROOT / "tests"), path=str(path), flushed=flushed)
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         for line in child.stdout:
-            if int(line) == flushed:
+            if int(line) == flushed + 3:
                 break
     finally:
         os.kill(child.pid, signal.SIGKILL)
         child.wait(10)
-    run = load_run(path)
-    assert not run.complete
-    seconds = run.table("/truth/second")["second"].tolist()
-    assert seconds[:flushed + 1] == list(range(START, START + flushed + 1))
-    assert len(seconds) <= flushed + 2
-    reference = 0
-    with open(path, "rb") as f:   # the reference reader recovers the same messages, then hits EOF
-        try:
-            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
-                reference += 1
-        except EndOfFile:
-            pass
-    assert reference == sum(len(t) for t in run.tables.values())
+    reader = RunReader(path)
+    seconds = [r.second for r in reader.records()]
+    assert not reader.complete
+    assert seconds[:flushed] == list(range(START, START + flushed)) and len(seconds) <= flushed + 4

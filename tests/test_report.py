@@ -1,22 +1,22 @@
-"""summary.json / junit.xml / report.html from a scored synthetic run; plotting speed."""
+"""summary.json / junit.xml / report.html from a scored synthetic run; envelopes of long series."""
 from __future__ import annotations
 
 import base64
 import json
 import re
-import time
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
-from harness import plots
+from harness.analysis import RunAnalysis
+from harness.recording import RunReader, batches
+from harness.report import RecordingInfo
+from harness.report.envelope import MAX_BINS, Envelope
 from harness.profile import Criterion
-from harness.report import write_reports
-from harness.run_data import RunData, Table, load_run
-from harness.scoring import score
-from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_TAG_VALID
-from synthetic_runs import START, Synthetic, record
+from harness.scoring import ScoringSetup
+from harness.scoring.joins import TruthJoiner
+from synthetic_runs import START, Synthetic, record, records
 
 CRITERIA = [Criterion(metric="time_tag_error_max_ms", max=2.0), Criterion(metric="stale_truth", max=0),
             Criterion(metric="no_such_metric", min=1)]
@@ -27,9 +27,14 @@ SUMMARY_KEYS = {"passed", "profile", "fsw", "link", "clock", "seed", "sim_second
 def _make_reports(tmp_path, stop):
     path = tmp_path / "run.mcap"
     record(path, Synthetic(seconds=30, stale={1000, 1101, 1202}, skip={999, 1100, 1201}), stop=stop)
-    run = load_run(path)
-    summary = score(run, CRITERIA, warmup_s=1.0)
-    return run, summary, write_reports(run, summary, tmp_path / "out")
+    reader = RunReader(path)
+    analysis = RunAnalysis(ScoringSetup(START, 1.0, None, CRITERIA, "synthetic", "perfect", "serial", "virtual", 7),
+                           30.0, tmp_path / "out")
+    for r in reader.records():
+        analysis.add(r)
+    summary, paths = analysis.finish(reader.events, RecordingInfo(str(path), reader.metadata, reader.versions,
+                                                                  reader.complete))
+    return None, summary, paths
 
 
 @pytest.fixture(scope="module")
@@ -87,49 +92,23 @@ def test_report_html_is_self_contained_with_the_plots(reports):
 
 def test_pull_dt_shows_the_paper_pattern():
     """A skip reads a message two puts later (20 ms), the stale pull after it repeats it (0 ms)."""
-    pos = np.arange(400)
-    index = np.cumsum([0] + [2 if p == 150 else 0 if p == 151 else 1 for p in pos[1:]])
-    pulls = Table("/truth/pull", pos * 0.01, pos * 0.0,
-                  {"pull_seq": pos, "met": START + pos * 0.01, "time_tag": (index * 2500) % 65536})
-    run = RunData("mem", {"/truth/pull": pulls}, {}, True)
-    _, dt = plots.pull_dt(run)
-    assert dt[149] == 20.0 and dt[150] == 0.0
-    assert set(np.delete(dt, [149, 150]).tolist()) == {10.0}
+    s = Synthetic(seconds=4, skip={150}, stale={151})
+    joins = [j for j in (TruthJoiner().add(b) for b in batches(records(s), 32))]
+    dt = joins[0].pull_dt_ms
+    assert dt[150] == 20.0 and dt[151] == 0.0
+    assert set(np.delete(dt[1:], [149, 150]).tolist()) == {10.0}
 
 
-def _big_run(seconds: int = 1000) -> RunData:
-    n = seconds * 100
-    pos = np.arange(n)
-    met = START + pos * 0.01 + 0.01
-    rng = np.random.default_rng(1)
-    idx = pos - (rng.random(n) < 0.002).cumsum() + (rng.random(n) < 0.002).cumsum()
-    idx = np.maximum.accumulate(idx)
-    sm = START + 0.005 + idx * 0.01
-    msgs = np.unique(idx)
-    seconds_col = np.arange(START, START + seconds)
-    flags = np.full(n, SAMPLE_NEW | SAMPLE_TAG_VALID | SAMPLE_RATE_VALID)
-    per_second = {"second": seconds_col, "messages": np.full(seconds, 100)}
-    t = seconds_col * 1.0
-    tables = {
-        "/truth/pull": Table("", met, met, {
-            "pull_seq": pos, "met": met, "index": idx, "stale": np.r_[False, idx[1:] == idx[:-1]],
-            "skipped": np.r_[0, np.maximum(np.diff(idx) - 1, 0)], "time_tag": (idx * 2500) % 65536,
-            "sample_met": sm}),
-        "/truth/imu_message": Table("", msgs * 0.01, msgs * 0.0, {
-            "index": msgs, "sample_met": START + 0.005 + msgs * 0.01,
-            "body_angle": np.outer(msgs * 0.01, [0, 1e-3, 0]), "imu_clock": msgs * 0.01}),
-        "/fsw/sample": Table("", met, met, {
-            "pull_seq": pos, "flags": flags, "time_tag": sm + rng.normal(0, 1e-5, n),
-            "rate": np.tile([0, 1e-3, 0], (n, 1))}),
-        "/truth/second": Table("", t, t, dict(per_second)),
-        "/fsw/second": Table("", t, t, dict(per_second)),
-    }
-    return RunData("mem", tables, {}, True)
-
-
-def test_figures_for_a_1000_s_run_take_under_5_s():
-    run = _big_run()
-    began = time.perf_counter()
-    figures = plots.all_figures(run, START, START + 10)
-    assert time.perf_counter() - began < 5.0
-    assert len(figures) == 5 and all(png.startswith(b"\x89PNG") for png in figures.values())
+def test_an_80_hour_series_keeps_one_spike_in_bounded_bins():
+    seconds = 290_000
+    t = START + np.arange(seconds, dtype=float)
+    y = np.full(seconds, 10.0)
+    y[123_457] = 20.0                              # one skip's 20 ms in 80 hours
+    env = Envelope(START, seconds)
+    for a in range(0, seconds, 3_600):            # fed an hour at a time, as a run does
+        env.add(t[a:a + 3_600], y[a:a + 3_600])
+    x, lo, hi, mean = env.series()
+    assert env.bins <= MAX_BINS + 1 and not env.exact
+    assert hi.max() == 20.0 and lo.min() == 10.0 and np.sum(hi == 20.0) == 1
+    assert x[np.argmax(hi)] == pytest.approx(t[123_457], abs=env.width)
+    assert mean.max() == pytest.approx(10.0 + 10.0 / np.ceil(seconds / MAX_BINS), rel=0.05)

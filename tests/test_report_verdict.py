@@ -1,5 +1,5 @@
 """The attitude section of report.html says in words whether the bias grows as in Fig 2."""
-from harness.report_html import bias_verdict
+from harness.report.html import bias_verdict
 
 
 def test_growing_bias_is_called_growth():

@@ -5,7 +5,6 @@ never from the runner's bookkeeping.
 """
 from __future__ import annotations
 
-import base64
 import os
 import shlex
 import signal
@@ -20,10 +19,11 @@ import pytest
 
 from harness import netns
 from harness.profile import parse_profile
-from harness.run_data import load_run
+from harness.recording import FAULTS
 from harness.runner import RunOptions, run
 from icd.framing import Frame, make_framing
-from icd.messages import UPLINK, ImuPull, Sync, TrackerMessage
+from icd.messages import UPLINK, Ack, FswSecond, ImuPull, Sync, TrackerMessage
+from run_tables import load
 
 ROOT = Path(__file__).resolve().parent.parent
 START = 5000
@@ -71,7 +71,7 @@ needs_unshare = pytest.mark.skipif(not netns.unshare_available(), reason="unshar
 def _run(tmp: Path, toml: str = PROFILE_TOML, **options) -> tuple:
     opts = dict(fsw="build49", out_dir=tmp, progress=False) | options
     result = run(parse_profile(toml, "test.toml"), RunOptions(**opts))
-    return result, load_run(tmp / "run.mcap")
+    return result, load(tmp / "run.mcap")
 
 
 def _cli(tmp: Path, *args: str, toml: str = PROFILE_TOML) -> subprocess.CompletedProcess:
@@ -79,11 +79,6 @@ def _cli(tmp: Path, *args: str, toml: str = PROFILE_TOML) -> subprocess.Complete
     cmd = [sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), "--out", str(tmp / "out"),
            "--no-progress", *args]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-
-
-def _down(data) -> dict:
-    frames = data.table("/bus/frames")
-    return {k: v[frames["direction"] == "down"] for k, v in frames.columns.items()}
 
 
 @pytest.fixture(scope="module")
@@ -101,38 +96,39 @@ def test_outputs_written(serial_runs):
 
 def test_same_seed_gives_identical_recording(serial_runs):
     (_, a), (_, b), (_, c) = serial_runs
-    da, db = _down(a), _down(b)
-    for col in ("data", "met", "imu_clock", "fault"):
-        assert np.array_equal(da[col], db[col]), col
-    for topic in ("/truth/pull", "/truth/imu_message", "/fsw/sample", "/fsw/second"):
-        for col, values in a.table(topic).columns.items():
-            assert np.array_equal(values, b.table(topic)[col], equal_nan=values.dtype.kind == "f"), (topic, col)
-    assert not np.array_equal(a.table("/truth/pull")["met"], c.table("/truth/pull")["met"])
+    da, db = a.frames("down"), b.frames("down")
+    assert da.data == db.data
+    for col in ("met", "imu_clock", "fault"):
+        assert np.array_equal(getattr(da, col), getattr(db, col)), col
+    for name in ("pull_seq", "pull_met", "pull_index", "msg_sample_met", "msg_body_angle"):
+        assert np.array_equal(getattr(a.batch, name), getattr(b.batch, name)), name
+    assert a.batch.samples.tobytes() == b.batch.samples.tobytes()
+    assert a.messages(FswSecond) == b.messages(FswSecond)
+    assert not np.array_equal(a.batch.pull_met, c.batch.pull_met)
 
 
 def test_recording_matches_scenario_truth(serial_runs):
     _, data = serial_runs[0]
-    truth, pulls = data.table("/truth/pull"), data.table("/bus/imu_pull")
-    assert len(truth) == 12 * 100
-    assert np.array_equal(pulls["pull_seq"], truth["pull_seq"])
-    assert np.allclose(pulls["met"], truth["met"], atol=1e-6)         # MET read at 1 us resolution
+    b = data.batch
+    assert len(b.pull_seq) == 12 * 100
+    assert np.array_equal(b.pulls["pull_seq"], b.pull_seq)
+    assert np.allclose(b.pulls["met"], b.pull_met, atol=1e-6)         # MET read at 1 us resolution
     # the IMU clock recorded with each pull frame, against the IMU time at which the message it
     # carried was sampled: later by (pull MET - sample MET) in IMU seconds (500 ppm of <= 20 ms)
-    msgs = data.table("/truth/imu_message")
-    tau_sample = msgs["imu_clock"][np.searchsorted(msgs["index"], truth["index"])]
-    down = _down(data)
-    pull_frame = np.isin(down["met"], truth["met"])
-    first = np.unique(down["met"][pull_frame], return_index=True)[1]
-    tau_pull = down["imu_clock"][pull_frame][first]
-    assert np.allclose(tau_pull - tau_sample, truth["met"] - truth["sample_met"], atol=1e-5)
-    acks = data.table("/fsw/ack")["second"]
-    assert set(range(START, START + 12)) <= set(acks.tolist())
-    assert len(data.table("/fsw/sample")) == 12 * 100
+    read = np.searchsorted(b.msg_index, b.pull_index)
+    tau_sample, sample_met = b.msg_imu_clock[read], b.msg_sample_met[read]
+    down = data.frames("down")
+    pull_frame = np.isin(down.met, b.pull_met)
+    first = np.unique(down.met[pull_frame], return_index=True)[1]
+    tau_pull = down.imu_clock[pull_frame][first]
+    assert np.allclose(tau_pull - tau_sample, b.pull_met - sample_met, atol=1e-5)
+    assert set(range(START, START + 12)) <= {m.second for m in data.messages(Ack)}
+    assert len(b.samples) == 12 * 100
 
 
-def _decode_serial(frames: list[str]) -> tuple[list, int]:
+def _decode_serial(frames: list[bytes]) -> tuple[list, int]:
     decoder = make_framing("serial").decoder()
-    messages = [m for d in frames for m in decoder.feed(Frame(None, base64.b64decode(d)))]
+    messages = [m for d in frames for m in decoder.feed(Frame(None, d))]
     return messages, decoder.corrupted
 
 
@@ -147,11 +143,12 @@ def _gaps(pull_seqs: list[int], tracker_seqs: list[int]) -> int:
 def test_fsw_counts_every_injected_fault(tmp_path):
     result, data = _run(tmp_path, FAULTS_TOML)
     assert result.exit_code in (0, 1), result.broken_detail
-    down = _down(data)
-    faults = {k: int(np.sum(down["fault"] == k)) for k in ("corrupt", "drop", "duplicate", "garbage")}
+    down = data.frames("down")
+    fault = [FAULTS[k] for k in down.fault.tolist()]
+    faults = {k: fault.count(k) for k in ("corrupt", "drop", "duplicate", "garbage")}
     assert all(n > 0 for n in faults.values()), faults
-    delivered, corrupted = _decode_serial([d for d, f in zip(down["data"], down["fault"]) if f != "drop"])
-    dropped, _ = _decode_serial([d for d, f in zip(down["data"], down["fault"]) if f == "drop"])
+    delivered, corrupted = _decode_serial([d for d, f in zip(down.data, fault) if f != "drop"])
+    dropped, _ = _decode_serial([d for d, f in zip(down.data, fault) if f == "drop"])
     # SYNC is never touched; every corrupted frame fails exactly one check; a drop never arrives
     assert [m.second for m in delivered if isinstance(m, Sync)] == list(range(START, START + 12))
     assert not [m for m in dropped if not isinstance(m, (ImuPull, TrackerMessage))]
@@ -159,11 +156,11 @@ def test_fsw_counts_every_injected_fault(tmp_path):
     received = {m.pull_seq for m in delivered if isinstance(m, ImuPull)}
     assert received.isdisjoint(m.pull_seq for m in dropped if isinstance(m, ImuPull))
     # the FSW's own counters agree with what crossed the link
-    last = data.table("/fsw/second")
-    assert last["frames_corrupted"][-1] == faults["corrupt"]
+    last = data.messages(FswSecond)[-1]
+    assert last.frames_corrupted == faults["corrupt"]
     expected_lost = _gaps([m.pull_seq for m in delivered if isinstance(m, ImuPull)],
                           [m.seq for m in delivered if isinstance(m, TrackerMessage)])
-    assert expected_lost >= faults["drop"] // 2 and last["frames_lost"][-1] == expected_lost
+    assert expected_lost >= faults["drop"] // 2 and last.frames_lost == expected_lost
 
 
 def test_fsw_crash_breaks_the_run(tmp_path):
@@ -171,11 +168,10 @@ def test_fsw_crash_breaks_the_run(tmp_path):
     result, data = _run(tmp_path, fsw=cmd, duration=30.0)
     assert result.exit_code == 3
     assert "code 3" in result.broken_detail
-    events = data.table("/run/events")
-    crash = [i for i, k in enumerate(events["kind"]) if k == "fsw_crash"]
-    assert len(crash) == 1 and events["details"][crash[0]]["exit_code"] == 3
-    assert data.table("/fsw/ack")["second"][1:].tolist() == list(range(START, START + 5))   # after READY
-    assert 5 <= len(data.table("/truth/second")) <= 7                  # data up to the crash
+    crash = [e for e in data.events if e.kind == "fsw_crash"]
+    assert len(crash) == 1 and crash[0].details["exit_code"] == 3
+    assert [m.second for m in data.messages(Ack)][1:] == list(range(START, START + 5))   # after READY
+    assert 5 <= len(data.batch.truths) <= 7 + 4            # data up to the crash (4 frames in flight)
     assert "crash" in (tmp_path / "summary.json").read_text().lower()
     assert "crash" in (tmp_path / "report.html").read_text().lower()
 
@@ -190,7 +186,7 @@ def test_silent_fsw_is_a_dead_link_and_is_ended(tmp_path):
     cmd = f"{shlex.quote(sys.executable)} -c {shlex.quote(silent)}"
     result, data = _run(tmp_path, fsw=cmd, duration=5.0, ack_timeout_s=1.0)
     assert result.exit_code == 3 and "ACK(5000)" in result.broken_detail
-    assert "link_dead" in data.table("/run/events")["kind"].tolist()
+    assert "link_dead" in data.event_kinds()
     with pytest.raises(ProcessLookupError):        # terminated through its own pid, and reaped
         os.kill(int(pid_file.read_text()), 0)
 
@@ -198,13 +194,13 @@ def test_silent_fsw_is_a_dead_link_and_is_ended(tmp_path):
 def test_realtime_paces_to_the_wall_clock(tmp_path):
     result, data = _run(tmp_path, clock="realtime", duration=3.0)
     assert result.exit_code in (0, 1), result.broken_detail
-    pacing = data.table("/run/pacing")
+    pacing = data.batch.pacing
     lag, latency = pacing["wall_lag"], pacing["fsw_latency"]
     lag, latency = lag[np.isfinite(lag)], latency[np.isfinite(latency)]
     assert len(lag) == 300 and np.median(lag) < 1e-3 and np.percentile(lag, 99) < 0.02
     assert len(latency) >= 3 and np.all((latency > 0) & (latency < 1.0))
-    down = _down(data)
-    drift = (down["wall"] - down["wall"][0]) - (down["met"] - down["met"][0])
+    down = data.frames("down")
+    drift = (down.wall - down.wall[0]) - (down.met - down.met[0])
     assert np.abs(drift).max() < 0.03
 
 
@@ -225,23 +221,22 @@ def test_sigterm_closes_the_recording(tmp_path):
             proc.kill()
     assert proc.returncode == 3, out + err
     assert "interrupted" in out
-    data = load_run(tmp_path / "run.mcap")
+    data = load(tmp_path / "run.mcap")
     assert data.complete
-    assert "interrupted" in data.table("/run/events")["kind"].tolist()
-    assert 1 <= len(data.table("/truth/second")) <= 6
+    assert "interrupted" in data.event_kinds()
+    assert 1 <= len(data.batch.truths) <= 6
 
 
 def _check_can_run(done: subprocess.CompletedProcess, out: Path, fd: bool) -> None:
     assert done.returncode in (0, 1), done.stdout + done.stderr
-    data = load_run(out / "run.mcap")
-    frames = data.table("/bus/frames")
-    up = frames["direction"] == "up"
-    assert set(frames["can_id"][up].tolist()) <= {cls.CAN_ID for cls in UPLINK}
-    assert np.all(frames["is_fd"] == fd)
-    assert (np.all(frames["length"] == 8) if not fd else np.all(frames["length"] <= 64))
-    last = data.table("/fsw/second")
-    assert len(last) == 10 and last["frames_lost"][-1] == 0 and last["frames_corrupted"][-1] == 0
-    assert len(data.table("/fsw/sample")) == 10 * 100
+    data = load(out / "run.mcap")
+    up, down = data.frames("up"), data.frames("down")
+    assert set(up.can_id.tolist()) <= {cls.CAN_ID for cls in UPLINK}
+    lengths = np.array([len(d) for d in up.data + down.data])
+    assert np.all(lengths == 8) if not fd else (np.all(lengths <= 64) and np.any(lengths > 8))
+    seconds = data.messages(FswSecond)
+    assert len(seconds) == 10 and seconds[-1].frames_lost == 0 and seconds[-1].frames_corrupted == 0
+    assert len(data.batch.samples) == 10 * 100
 
 
 @needs_unshare
@@ -291,5 +286,5 @@ def test_serial_url_over_a_socket_pair(tmp_path):
     finally:
         close()
     assert result.exit_code == 0, result.broken_detail
-    assert len(data.table("/fsw/sample")) == 500
-    assert data.table("/fsw/second")["frames_corrupted"][-1] == 0
+    assert len(data.batch.samples) == 500
+    assert data.messages(FswSecond)[-1].frames_corrupted == 0

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ PROFILE = Profile(run=RunSection(name="scn", duration_s=40, seed=5),
 
 
 def wire(frames: list[MajorFrame]) -> list[bytes]:
-    return [ev.message.encode() for f in frames for ev in f.events]
+    return [message.encode() for f in frames for _, _, message in f.bus_messages()]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +36,7 @@ def test_same_seed_same_bytes_whatever_the_chunking(frames):
 def test_pulls_carry_the_message_the_truth_says(frames):
     seq = 0
     for f in frames:
-        pulls = [ev.message for ev in f.events if isinstance(ev.message, ImuPull)]
+        pulls = [m for _, _, m in f.bus_messages() if isinstance(m, ImuPull)]
         assert len(pulls) == 100
         t = f.truth
         for p, idx, s, met in zip(pulls, t.pull_index, t.pull_seq, t.pull_met):
@@ -45,7 +44,7 @@ def test_pulls_carry_the_message_the_truth_says(frames):
             assert abs(p.met - met) <= 0.5e-6                       # MET read to 1 us
             assert p.imu_message.time_tag == (40_000 + 2500 * idx) % 65536
             seq += 1
-        mets = [ev.met for ev in f.events]
+        mets = [met for met, _, _ in f.bus_messages()]
         assert mets == sorted(mets) and f.second < mets[0] and mets[-1] < f.second + 1.001
 
 
@@ -54,7 +53,7 @@ def test_stale_and_skip_truth_matches_the_time_tags(frames):
     n_stale = n_skip = 0
     for f in frames:
         t = f.truth
-        for p, stale, skipped in zip((ev.message for ev in f.events if isinstance(ev.message, ImuPull)),
+        for p, stale, skipped in zip((m for _, _, m in f.bus_messages() if isinstance(m, ImuPull)),
                                      t.pull_stale, t.pull_skipped):
             tag = p.imu_message.time_tag
             if prev_tag is not None:
@@ -88,11 +87,10 @@ def test_message_truth_rows(frames):
 def test_tracker_and_attitude_truth(frames):
     for f in frames:
         t = f.truth
-        trk = [ev for ev in f.events if ev.tracker]
-        assert [ev.tracker for ev in trk] == t.trk_name
-        assert np.allclose([ev.message.tag_met for ev in trk], t.trk_tag_met)
+        trk = [(can_id, m) for _, can_id, m in f.bus_messages() if isinstance(m, TrackerMessage)]
+        assert [{0x110: "ast1", 0x111: "ast2"}[can_id] for can_id, _ in trk] == t.trk_name
+        assert np.allclose([m.tag_met for _, m in trk], t.trk_tag_met)
         assert np.allclose(t.trk_tag_met - t.trk_epoch_met, 0.1) and np.all(t.trk_valid)
-        assert all(isinstance(ev.message, TrackerMessage) for ev in trk)
         assert np.allclose(t.att_met, f.second + np.arange(1, 11) / 10)
         angle = np.radians(360 / 12_600) * (t.att_met - 10_000)
         assert np.allclose(t.att_q[:, 1], np.sin(angle / 2)) and np.allclose(t.att_q[:, 3], np.cos(angle / 2))
@@ -109,10 +107,11 @@ def test_truth_fields_are_the_architecture_contract():
                      "bias_body_deg_h", "ast2_rel_misalignment_arcsec"]
 
 
-def test_1000_s_in_well_under_5_s():
-    p = Profile(run=RunSection(name="speed", duration_s=1000))
-    start = time.perf_counter()
-    n = sum(len(f.events) for f in Scenario(p).major_frames())
-    elapsed = time.perf_counter() - start
-    assert n == 1000 * 110
-    assert elapsed < 5.0, elapsed
+def test_bus_order_puts_each_tracker_message_after_its_pull(frames):
+    for f in frames:
+        is_tracker, rows = f.bus_order()
+        assert (~is_tracker).sum() == 100 and is_tracker.sum() == len(f.trackers) == 20
+        pull_before = np.maximum.accumulate(np.where(~is_tracker, np.arange(len(rows)), -1))
+        assert np.array_equal(rows[~is_tracker], np.arange(100))
+        assert np.array_equal(rows[pull_before[is_tracker]], f.tracker_after)
+        assert f.sync_met >= f.pull_met[-1] and f.sync_met >= f.second + 1

@@ -5,12 +5,11 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from harness.consistency import autocorrelation_time, chi2_mean_interval, mean_test
+from harness.analysis import analyse_recording
 from harness.profile import Criterion
-from harness.run_data import load_run
-from harness.scoring import score
+from harness.scoring.consistency import autocorrelation_time, chi2_mean_interval, mean_test
 from synthetic_attitude import ARCSEC, START, AttitudeRun, record_attitude
-from synthetic_runs import Synthetic, record
+from synthetic_runs import Synthetic, record, score
 
 SIGMA_ATT, SIGMA_BIAS = 5 * ARCSEC, 0.01     # the synthetic run's published sigmas
 
@@ -18,7 +17,7 @@ SIGMA_ATT, SIGMA_BIAS = 5 * ARCSEC, 0.01     # the synthetic run's published sig
 def _metrics(tmp_path, r: AttitudeRun, warmup: float = 0.0, **kw) -> dict:
     path = tmp_path / "att.mcap"
     record_attitude(path, r, **kw)
-    return score(load_run(path), (), warmup_s=warmup).metrics
+    return score(path, (), warmup_s=warmup).metrics
 
 
 def test_known_attitude_offset_gives_exact_arcsec_per_axis(tmp_path):
@@ -150,24 +149,23 @@ def test_criteria_on_interval_metrics(tmp_path):
     record_attitude(path, AttitudeRun(seconds=n, att_error=np.full((n, 3), SIGMA_ATT),
                                       bias_error=np.full((n, 3), 2 * SIGMA_BIAS)))
     crit = (Criterion(metric="nees_mean_in_bounds", min=1), Criterion(metric="nees_attitude_mean_in_bounds", min=1))
-    s = score(load_run(path), crit)
+    s = score(path, crit)
     assert [c.passed for c in s.criteria] == [False, True]
 
 
 def test_runs_without_attitude_gain_no_metric(tmp_path):
     path = tmp_path / "run.mcap"
     record(path, Synthetic(seconds=3))
-    m = score(load_run(path), ()).metrics
+    m = score(path, ()).metrics
     assert not any(k.startswith(("attitude", "bias_", "nees", "nis_", "tracker_", "misalignment")) for k in m)
 
 
 def test_report_embeds_attitude_figures_and_saves_the_series(tmp_path):
-    from harness.report import load_series, write_reports
+    from harness.report import load_series
     path = tmp_path / "att.mcap"
     err = np.tile(np.array([10.0, -20.0, 5.0]) * ARCSEC, (30, 1))
     record_attitude(path, AttitudeRun(seconds=30, att_error=err))
-    run = load_run(path)
-    paths = write_reports(run, score(run, ()), tmp_path / "out")
+    _, paths = analyse_recording(path, tmp_path / "out")
     html = paths["report"].read_text()
     assert "<h2>Attitude filter</h2>" in html
     assert html.count("data:image/png") == 5 + 6          # stage-1 figures + attitude figures
@@ -175,5 +173,5 @@ def test_report_embeds_attitude_figures_and_saves_the_series(tmp_path):
     assert np.allclose(series.att_error[:, 1] / ARCSEC, -20.0, atol=2e-3)
     plain = tmp_path / "plain.mcap"
     record(plain, Synthetic(seconds=3))
-    plain_paths = write_reports(load_run(plain), score(load_run(plain), ()), tmp_path / "plain")
+    _, plain_paths = analyse_recording(plain, tmp_path / "plain")
     assert "Attitude filter" not in plain_paths["report"].read_text() and "attitude_series" not in plain_paths

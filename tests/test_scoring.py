@@ -7,10 +7,8 @@ import numpy as np
 import pytest
 
 from harness.profile import Criterion
-from harness.recorder import RunRecorder
-from harness.run_data import load_run
-from harness.scoring import score
-from synthetic_runs import START, Synthetic, record
+from harness.recording import RunRecorder
+from synthetic_runs import START, Synthetic, record, score
 
 WARMUP = 2.005          # scored pulls: positions >= 200 (MET >= START + 2.01)
 
@@ -23,7 +21,7 @@ def _scored(s: Synthetic, stale_excluded: bool = True) -> list[int]:
 def _run(tmp_path, s: Synthetic, criteria=(), **kw):
     path = tmp_path / "run.mcap"
     record(path, s, **kw)
-    return score(load_run(path), criteria, warmup_s=WARMUP)
+    return score(path, criteria, warmup_s=WARMUP)
 
 
 def test_time_tag_error_rms_and_max_closed_form(tmp_path):
@@ -115,7 +113,7 @@ def test_broken_runs_never_pass(tmp_path):
     path = tmp_path / "crash.mcap"
     with RunRecorder(path, {"start_met": str(START)}) as rec:
         rec.event("fsw_crash", START + 1.5, exit_code=3, stderr="Traceback ...")
-    summary = score(load_run(path), crits)
+    summary = score(path, crits)
     assert summary.broken == "fsw_crash: exit 3" and not summary.passed
     assert summary.criteria[0].value is None and not summary.criteria[0].passed
 

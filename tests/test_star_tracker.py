@@ -98,20 +98,21 @@ def test_incremental_generation_and_outages():
 def test_scenario_delivers_ten_messages_per_frame_in_the_slot_of_their_tag():
     p = Profile(run=RunSection(name="trk", duration_s=30),
                 trackers=TrackersSection(ast2=TrackerSection(enabled=True)))
+    names = {0x110: "ast1", 0x111: "ast2"}
     for frame in Scenario(p).major_frames():
         k = 0
         tags = {"ast1": [], "ast2": []}
-        for ev in frame.events:
-            if ev.tracker is None:
+        for met, can_id, message in frame.bus_messages():
+            if can_id not in names:
                 k += 1
                 continue
-            assert k % 10 == 0 and abs(ev.message.tag_met - (frame.second + k / 100)) < 1e-9
-            assert abs(ev.met - ev.message.tag_met) < 2e-4        # the pull at the tag, jitter aside
-            tags[ev.tracker].append(ev.message.tag_met)
+            assert k % 10 == 0 and abs(message.tag_met - (frame.second + k / 100)) < 1e-9
+            assert abs(met - message.tag_met) < 2e-4        # the pull at the tag, jitter aside
+            tags[names[can_id]].append(message.tag_met)
         for name in tags:   # epochs n + 0.1 j, j = 0..9: tags n + 0.1 .. n + 1.0 (the pull before SYNC)
             assert np.allclose(tags[name], frame.second + np.arange(1, 11) / 10)
         t = frame.truth
         assert t.trk_name == ["ast1", "ast2"] * 10
         assert np.allclose(t.trk_epoch_met, np.repeat(frame.second + np.arange(10) / 10, 2))
     p1 = Profile(run=RunSection(name="trk", duration_s=5))                          # AST2 off by default
-    assert all(ev.tracker in (None, "ast1") for f in Scenario(p1).major_frames() for ev in f.events)
+    assert all(set(f.tracker_ids.tolist()) <= {0x110} for f in Scenario(p1).major_frames())

@@ -6,6 +6,7 @@ numpy calls, which is what makes a major frame cost microseconds rather than a m
 from __future__ import annotations
 
 from functools import cached_property
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -114,3 +115,15 @@ class RecordBatch:
         if not walls:
             return float("nan"), float("nan")
         return float(min(w.min() for w in walls)), float(max(w.max() for w in walls))
+
+
+def batches(records: Iterable[SecondRecord], size: int) -> Iterator[RecordBatch]:
+    """Consecutive records in batches of `size` (the last may be shorter)."""
+    batch: list[SecondRecord] = []
+    for record in records:
+        batch.append(record)
+        if len(batch) >= size:
+            yield RecordBatch(batch)
+            batch = []
+    if batch:
+        yield RecordBatch(batch)

@@ -45,7 +45,7 @@ class BlockLayout:
         """records: (sum(counts),) of self.dtype, counts[i] of them for major frame first_second + i;
         data: one bytes per row for the bytes field."""
         rows = len(records)
-        matrix = np.ascontiguousarray(records).view(np.uint8).reshape(rows, -1)
+        matrix = np.ascontiguousarray(records).view(np.uint8).reshape(rows, self.dtype.itemsize)
         width = 0
         if self.bytes_field is not None and len(data):
             padded = padded_bytes(data)

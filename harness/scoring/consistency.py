@@ -101,3 +101,10 @@ class StreamingMeanTest:
     def metrics(self, prefix: str) -> dict:
         test = self.result()
         return test.metrics(prefix) if test else empty_metrics(prefix)
+
+
+def mean_test(values: np.ndarray, dof: int, independent: bool = False) -> MeanTest | None:
+    """The test of a whole series at once (the streaming one, fed in one go)."""
+    test = StreamingMeanTest(dof, independent)
+    test.add(values)
+    return test.result()

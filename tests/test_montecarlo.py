@@ -13,15 +13,12 @@ from devices.gyro_model import misaligned_axes
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
 from fsw_under_test.imu import ImuUnwrapper
 from harness.cli import main
-from harness.consistency import autocorrelation_time, chi2_mean_interval
+from harness.analysis import analyse_recording
 from harness.dispersions import body_bias_deg_h, disperse, relative_misalignment_arcsec, true_gyro_axes
 from harness.ensemble import RunOutcome, aggregate
 from harness.profile import parse_profile
-from harness.attitude_series import load_attitude_series
-from harness.report import ATTITUDE_SERIES, save_series
-from harness.run_data import load_run
 from harness.scenario import Scenario
-from harness.scoring import score
+from harness.scoring.consistency import autocorrelation_time, chi2_mean_interval
 from synthetic_attitude import ARCSEC, AttitudeRun, record_attitude
 
 BASE = '[run]\nname = "mc"\nduration_s = 3.0\n[gyros]\nbrw_deg_h_rt_h = 0.0\n'
@@ -102,7 +99,7 @@ def test_relative_misalignment_closed_forms():
 
 def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> list[RunOutcome]:
     out = []
-    crit = parse_profile(BASE + '[[criteria]]\nmetric = "attitude_error_max_arcsec"\nmax = 15.0\n').criteria
+    text = BASE + '[[criteria]]\nmetric = "attitude_error_max_arcsec"\nmax = 15.0\n'
     for seed in range(n_runs):
         rng = np.random.default_rng(100 + seed)
         run = AttitudeRun(seconds=seconds, att_error=rng.standard_normal((seconds, 3)) * 5 * ARCSEC * scale,
@@ -110,10 +107,8 @@ def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> li
                           chi2=scale ** 2 * rng.chisquare(3, seconds))
         d = tmp_path / f"s{scale}_{seed}"
         d.mkdir()
-        record_attitude(d / "run.mcap", run)
-        data = load_run(d / "run.mcap")
-        summary = score(data, crit)
-        save_series(load_attitude_series(data), d / ATTITUDE_SERIES)   # what write_reports saves
+        record_attitude(d / "run.mcap", run, profile_text=text)
+        summary, _ = analyse_recording(d / "run.mcap", d)          # what a run writes: summary and series
         out.append(RunOutcome(seed, 0 if summary.passed else 1, str(d), 1.0, summary.to_dict()))
     return out
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 from dataclasses import dataclass, field
 
 import can
@@ -23,7 +22,6 @@ from icd.transport import CanTransport, Endpoint, SerialTransport, open_can_bus,
 
 UDP_MULTICAST = "udp_multicast"
 UDP_MULTICAST_GROUP = "239.74.163.2"   # python-can's IPv4 default group; the IPv6 one received nothing
-RECEIVE_BUFFER = 8 << 20               # bytes asked for the harness socket (capped by rmem_max)
 FAULT_STREAM = 0xFA17                  # RNG stream of the injector, apart from the scenario's
 
 
@@ -86,13 +84,12 @@ def open_can_link(fd: bool = True, interface: str | None = None, channel: str | 
     bus = open_can_bus(fd, **overrides)
     # only FSW output: udp_multicast hands a sender its own frames back, and a real bus has other nodes
     bus.set_filters(_id_filters(UPLINK))
-    if overrides.get("interface") == UDP_MULTICAST:
-        _enlarge_receive_buffer(bus)
     env = {"HIL_LINK": "can", "HIL_CAN_FD": "1" if fd else "0", "CAN_CONFIG": _fsw_can_config()}
     env.update({f"CAN_{key.upper()}": str(value) for key, value in overrides.items()})
     kind = "canfd" if fd else "can"
     what = f"{kind} {overrides.get('interface', 'configured')} {overrides.get('channel', '')}".strip()
-    return HarnessLink(kind, Endpoint(CanTransport(bus), make_framing(kind)), env, "", what)
+    transport = CanTransport(bus, receive_ids=frozenset(f["can_id"] for f in _id_filters(UPLINK)))
+    return HarnessLink(kind, Endpoint(transport, make_framing(kind)), env, "", what)
 
 
 def _id_filters(classes) -> list[dict]:
@@ -108,14 +105,6 @@ def _fsw_can_config() -> str:
     except json.JSONDecodeError:
         config = {}
     return json.dumps({**config, "can_filters": _id_filters(DOWNLINK)})
-
-
-def _enlarge_receive_buffer(bus: can.BusABC) -> None:
-    """udp_multicast drops a burst beyond its socket buffer (212,992 bytes by default, ~256 frames):
-    ask for RECEIVE_BUFFER bytes (the kernel caps it at net.core.rmem_max, no privilege needed)."""
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if isinstance(sock, socket.socket):
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
 
 
 # --- downlink fault injection --------------------------------------------------------------

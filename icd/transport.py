@@ -20,6 +20,7 @@ from collections.abc import Collection, Mapping, Sequence
 
 import can
 import serial
+from can.interfaces.udp_multicast.utils import unpack_message
 
 from .framing import Frame, Framing, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
@@ -216,6 +217,9 @@ class SerialTransport(Transport):
 # --- CAN ----------------------------------------------------------------------------------
 
 UDP_MULTICAST_MAX_RATE = 20_000.0   # frames/s: delivery measured complete and in order up to this
+UDP_RECEIVE_BUFFER = 8 << 20        # bytes asked for a udp_multicast socket (the kernel caps it at rmem_max)
+DATAGRAM_COST = 1280                # receive-buffer bytes one CAN frame's datagram takes (measured)
+UNPACED_DATAGRAMS = 4000            # a buffer holding this many needs no pacing (classic CAN: ~650 per second)
 
 
 class _TokenBucket:
@@ -231,21 +235,60 @@ class _TokenBucket:
         return max(0.0, -self.tokens / self.rate)
 
 
+class _UdpDrain:
+    """A udp_multicast bus drained in bulk: its socket read without blocking (MSG_DONTWAIT) until
+    empty, each datagram decoded by python-can's own udp_multicast codec (unpack_message). Half
+    the cost of a bus.recv() per frame, which selects and checks every Message on its own."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.sock = socket.socket(fileno=os.dup(bus.fileno()))    # the same socket, our own handle
+        self.fd = bus.protocol == can.CanProtocol.CAN_FD
+
+    def wait(self, timeout: float) -> bool:
+        return bool(select.select([self.sock], [], [], max(timeout, 0.0))[0])
+
+    def read(self) -> list[can.Message]:
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(4096, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return out
+            msg = unpack_message(data, check=False)
+            if self.fd or not msg.is_fd:          # a classic bus ignores FD frames, as python-can does
+                out.append(msg)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def udp_receive_capacity(bus: can.BusABC) -> int | None:
+    """udp_multicast: enlarge the socket's receive buffer; the frames it then holds (None: not udp)."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if type(bus).__name__ != "UdpMulticastBus" or not isinstance(sock, socket.socket):
+        return None
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // DATAGRAM_COST
+
+
 class CanTransport(Transport):
     """A python-can bus. FD frames are sent with bit-rate switching.
 
     `receive_ids` keeps only those CAN ids: udp_multicast loops a process's own frames back
-    to it. `max_rate` (frames/s, bursts of `burst`) paces sending, and the pacing waits are
-    spent receiving so the socket buffer keeps draining; by default only udp_multicast is
-    paced, since its receive buffer (~270 datagrams) drops a classic-CAN second of 600 segments."""
+    to it. udp_multicast has no flow control: its receive buffer is enlarged (both ends do it),
+    and only where it still holds fewer than UNPACED_DATAGRAMS frames is sending paced, at
+    `max_rate` frames/s in bursts of `burst` (the waits are spent receiving, so the buffer keeps
+    draining); the harness's lockstep bounds what is in flight otherwise."""
 
     def __init__(self, bus: can.BusABC, max_rate: float | None = None, burst: int = 64,
                  receive_ids: Collection[int] | None = None):
         self.bus = bus
         self.receive_ids = None if receive_ids is None else frozenset(receive_ids)
-        if max_rate is None and type(bus).__name__ == "UdpMulticastBus":
+        capacity = udp_receive_capacity(bus)
+        if max_rate is None and capacity is not None and capacity < UNPACED_DATAGRAMS:
             max_rate = UDP_MULTICAST_MAX_RATE
         self._pace = _TokenBucket(max_rate, burst) if max_rate else None
+        self._drain_udp = _UdpDrain(bus) if capacity is not None else None
         self._ids: list[int] = []
         self._datas: list[bytes] = []
 
@@ -264,28 +307,36 @@ class CanTransport(Transport):
     def _receive_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while (left := deadline - time.monotonic()) > 0:
-            self._drain(self.bus.recv(left))
+            self._receive(left)
 
     def recv_many(self, timeout: float) -> tuple[list[int], list[bytes]]:
         deadline = time.monotonic() + max(timeout, 0.0)
         while not self._ids:       # filtered-out frames do not end the wait
-            self._drain(self.bus.recv(max(0.0, deadline - time.monotonic())))
+            self._receive(max(0.0, deadline - time.monotonic()))
             if time.monotonic() >= deadline:
                 break
-        self._drain(self.bus.recv(0.0))
+        self._receive(0.0)
         out, self._ids, self._datas = (self._ids, self._datas), [], []
         return out
 
-    def _drain(self, msg: can.Message | None) -> None:
-        """msg and everything already queued behind it, filtered, into the receive lists."""
-        recv, keep = self.bus.recv, self.receive_ids
-        while msg is not None:
+    def _receive(self, timeout: float) -> None:
+        """Wait up to timeout for a frame, then take everything queued, filtered."""
+        if self._drain_udp is not None:
+            messages = self._drain_udp.read() if self._drain_udp.wait(timeout) else []
+        else:
+            messages, msg = [], self.bus.recv(timeout)
+            while msg is not None:
+                messages.append(msg)
+                msg = self.bus.recv(0.0)
+        keep = self.receive_ids
+        for msg in messages:
             if not (msg.is_error_frame or msg.is_remote_frame) and (keep is None or msg.arbitration_id in keep):
                 self._ids.append(msg.arbitration_id)
                 self._datas.append(bytes(msg.data))
-            msg = recv(0.0)
 
     def close(self) -> None:
+        if self._drain_udp is not None:
+            self._drain_udp.close()
         self.bus.shutdown()
 
 

@@ -99,15 +99,8 @@ def _field(name: str, spec, units: dict, docs: dict) -> dict:
 
 def padded_bytes(data: Sequence[bytes]) -> np.ndarray:
     """(rows, width) uint8: each bytes object zero padded to the longest."""
-    lengths = np.fromiter(map(len, data), np.int64, len(data))
-    width = int(lengths.max(initial=0))
-    out = np.zeros((len(data), width), np.uint8)
-    if width:
-        flat = np.frombuffer(b"".join(data), np.uint8)
-        starts = np.cumsum(lengths) - lengths
-        rows = np.repeat(np.arange(len(data)), lengths)
-        out[rows, np.arange(len(flat)) - np.repeat(starts, lengths)] = flat
-    return out
+    width = max(map(len, data), default=0)
+    return np.frombuffer(b"".join(d.ljust(width, b"\0") for d in data), np.uint8).reshape(len(data), width)
 
 
 def frame_bytes(padded: list[bytes], lengths: np.ndarray) -> list[bytes]:

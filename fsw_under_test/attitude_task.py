@@ -69,7 +69,7 @@ class AttitudeTask:
 def encode(out: AttitudeSecond, tracker_only: bool) -> tuple[FswAttitude, FswAttitudeCov]:
     """tracker_only: the estimator is in tracker-only mode (also while coasting without a tracker)."""
     flags = (ATT_RESET if out.reset else 0) | (ATT_TRACKER_ONLY if tracker_only else 0)
-    q = (0, 0, 0, 0) if not np.all(np.isfinite(out.q)) else tuple(int(x) for x in np.round(out.q / QUATERNION_LSB))
+    q = (0, 0, 0, 0) if not np.all(np.isfinite(out.q)) else tuple(np.rint(out.q / QUATERNION_LSB).astype(int).tolist())
     att = FswAttitude(second=out.second, status=int(out.status), flags=flags,
                       accepted=min(out.accepted, U8_MAX), rejected=min(out.rejected, U8_MAX), epoch=float(out.met),
                       q=q, rate=_floats(out.rate), bias=_floats(out.bias_deg_h))
@@ -79,4 +79,4 @@ def encode(out: AttitudeSecond, tracker_only: bool) -> tuple[FswAttitude, FswAtt
 
 
 def _floats(values: np.ndarray) -> tuple[float, ...]:
-    return tuple(float(x) for x in values)
+    return tuple(np.asarray(values, float).tolist())

@@ -25,12 +25,11 @@ from typing import Sequence
 import numpy as np
 
 from icd.messages import IMU_NOMINAL_LATENCY_S
-from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
-from fsw_under_test.samples import CountRates, count_based_samples
+from fsw_under_test.samples import CountRates, count_based_samples, new_samples
 
 MESSAGES_PER_S = 100
 MESSAGE_PERIOD_S = 0.01
@@ -129,9 +128,7 @@ class Build49(FlightSoftware):
             self.model.end_second(second, messages, float(obs.imu_time[-1]))
         rates, dts = self.rates.rates(obs)
         tags = self.sampling_tags(obs)
-        new = obs.is_new
-        extra = self.attitude.step(second, ImuSamples(tags[new], obs.gyro_angle[new], obs.gyro_valid[new],
-                                                      np.zeros(int(new.sum()), bool)), tracker_names, trackers)
+        extra = self.attitude.step(second, new_samples(obs, tags), tracker_names, trackers)
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if self.model.known else 0) | (STATUS_ALIGNED if aligned else 0)
         return SecondReport(samples=count_based_samples(obs, rates, dts, tags), messages=messages, status=status,

@@ -12,12 +12,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from fsw_under_test.unwrap import counter_steps, unwrap_step
+from icd.bulk import message_dtype
 from icd.messages import (ACCEL_LSB_M_S, GYRO_LSB_RAD, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S,
-                          TIME_TAG_MODULUS)
+                          TIME_TAG_MODULUS, ImuMessage, ImuPull)
 
 MINOR_FRAME_S = 0.01              # one pull per minor frame
 END_OF_SECOND_MARGIN_S = 0.005    # the second's last pull is at MET n + 1.00 (+ jitter)
 BITS = 1 << np.arange(8)          # status bits 0-3 gyro A-D valid, 4-7 accelerometer A-D valid
+
+
+def _counters_view() -> np.dtype:
+    """An IMU_PULL record seen as its eight counters (gyro A-D then accel A-D are adjacent)."""
+    imu, msg = message_dtype(ImuPull).fields["imu"][1], message_dtype(ImuMessage).fields
+    assert msg["accel"][1] == msg["gyro"][1] + 8
+    return np.dtype({"names": ["counters"], "formats": [("<u2", (8,))], "offsets": [imu + msg["gyro"][1]],
+                     "itemsize": message_dtype(ImuPull).itemsize})
+
+
+COUNTERS = _counters_view()
 
 
 @dataclass
@@ -54,7 +66,7 @@ class ImuUnwrapper:
         """ImuPull records (icd.bulk) of one second, in bus order, their S-SIRU messages checked."""
         imu, met = pulls["imu"], pulls["met"]
         tag = imu["time_tag"].astype(np.int64)
-        raw = np.hstack([imu["gyro"], imu["accel"]])
+        raw = pulls.view(COUNTERS)["counters"]
         first = self._last is None and len(met) > 0      # the run's first pull starts the counts
         if first:
             self._last, self._counts, self._raw = (float(met[0]), int(tag[0])), raw[0].astype(np.int64), raw[0]
@@ -68,10 +80,9 @@ class ImuUnwrapper:
                            TIME_TAG_MODULUS).astype(np.int64)
         new = step != 0
         # a pull lost on the link read (about) one message: not a message the bus missed
-        lost_pulls = np.maximum(np.round(elapsed / MINOR_FRAME_S) - 1, 0)
-        n_skipped = np.where(new, np.maximum(np.round(step / IMU_COUNTS_PER_MESSAGE) - 1 - lost_pulls, 0),
-                             0).astype(np.int64)
-        advancing = np.flatnonzero(new)
+        lost_pulls = np.maximum(np.rint(elapsed / MINOR_FRAME_S) - 1, 0)
+        n_skipped = (np.maximum(np.rint(step / IMU_COUNTS_PER_MESSAGE) - 1 - lost_pulls, 0) * new).astype(np.int64)
+        advancing = np.nonzero(new)[0]
         if first:
             step[0], new[0], n_skipped[0] = tag[0], True, 0
             advancing = advancing[advancing > 0]
@@ -91,10 +102,14 @@ class ImuUnwrapper:
 
     def _advance(self, rows: np.ndarray, step: np.ndarray, raw: np.ndarray) -> np.ndarray:
         """Counters of every pull (n, 8): new messages advance by their unwrapped increments."""
-        d = np.zeros((len(step), 8), np.int64)
+        if len(rows) == len(step):               # every pull read a new message
+            d, self._rate = counter_steps(raw, step, self._raw, self._rate)
+        else:
+            d = np.zeros((len(step), 8), np.int64)
+            if len(rows):
+                d[rows], self._rate = counter_steps(raw[rows], step[rows], self._raw, self._rate)
         if len(rows):
-            d[rows] = counter_steps(raw[rows], step[rows], self._raw, self._rate)
-            self._raw, self._rate = raw[rows[-1]], d[rows[-1]] / step[rows[-1]]
+            self._raw = raw[rows[-1]].copy()
         counts = self._counts + np.cumsum(d, axis=0)
         self._counts = counts[-1]
         return counts

@@ -43,20 +43,14 @@ class LinkBook:
         self.embedded_corrupt += int(np.count_nonzero(fresh & ~good))
         return pulls[fresh & good]
 
-    def trackers(self, can_ids: np.ndarray, seq: np.ndarray) -> np.ndarray:
-        """bool mask of the tracker messages to process: a repeat of its tracker's previous seq is
-        a duplicate; a jump counts the messages missed (mod 256)."""
-        keep = np.ones(len(seq), bool)
-        for can_id in np.unique(can_ids).tolist():
-            rows = np.flatnonzero(can_ids == can_id)
-            s = seq[rows].astype(np.int64)
+    def trackers(self, can_ids: list[int], seq: list[int]) -> list[bool]:
+        """Which tracker messages to process: a repeat of its tracker's previous seq is a duplicate;
+        a jump counts the messages missed (mod 256). A second has a few: plain Python."""
+        keep = []
+        for can_id, s in zip(can_ids, seq):
             last = self.last_tracker_seq.get(can_id)
-            previous = np.concatenate([[-1 if last is None else last], s[:-1]])
-            repeat = s == previous
-            gaps = (s - previous - 1) % TRACKER_SEQ_MODULUS
-            if last is None:
-                gaps[0] = 0
-            self.lost += int(gaps[~repeat].sum())
-            self.last_tracker_seq[can_id] = int(s[-1])
-            keep[rows[repeat]] = False
+            keep.append(last is None or s != last)
+            if last is not None and s != last:
+                self.lost += (s - last - 1) % TRACKER_SEQ_MODULUS
+            self.last_tracker_seq[can_id] = s
         return keep

@@ -16,13 +16,12 @@ from typing import Sequence
 
 import numpy as np
 
-from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
-from fsw_under_test.samples import CountRates, count_based_samples
+from fsw_under_test.samples import CountRates, count_based_samples, new_samples
 
 MESSAGES_PER_S = 100
 
@@ -45,9 +44,7 @@ class Ours(FlightSoftware):
         self.fit.update()
         rates, dts = self.rates.rates(obs)
         tags = np.atleast_1d(self.fit.met_of(obs.imu_time))
-        new = obs.is_new
-        extra = self.attitude.step(second, ImuSamples(tags[new], obs.gyro_angle[new], obs.gyro_valid[new],
-                                                      np.zeros(int(new.sum()), bool)), tracker_names, trackers)
+        extra = self.attitude.step(second, new_samples(obs, tags), tracker_names, trackers)
         calibrated = self.fit.calibrated
         aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \

@@ -97,12 +97,19 @@ class Runtime:
         return False
 
     def _second(self, second: int) -> None:
+        self._publish(second, self.fsw.on_second(second, *self._inputs()))
+
+    def _inputs(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """The collected frame's pulls, tracker messages and tracker names, bookkept."""
         pulls = self.book.pulls(self._pulls)
-        ids = np.array([can_id for can_id, _ in self._trackers], int)
+        ids = [can_id for can_id, _ in self._trackers]
         trackers = decode_records(TrackerMessage, [data for _, data in self._trackers])
-        keep = self.book.trackers(ids, trackers["seq"])
+        keep = self.book.trackers(ids, trackers["seq"].tolist())
         self._pulls, self._trackers = [], []
-        report = self.fsw.on_second(second, pulls, trackers[keep], [TRACKER_BY_ID[i] for i in ids[keep].tolist()])
+        return pulls, trackers[np.array(keep, bool)], [TRACKER_BY_ID[i] for i, k in zip(ids, keep) if k]
+
+    def _publish(self, second: int, report: SecondReport) -> None:
+        """The second's whole uplink in one send: samples, FswSecond, extras, Ack."""
         status = FswSecond(second=second, messages=min(max(report.messages, 0), 255), status=report.status,
                            stale=report.stale, skipped=report.skipped, rejected=report.rejected,
                            frames_corrupted=self.endpoint.corrupted + self.book.embedded_corrupt,

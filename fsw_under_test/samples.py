@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
 from fsw_under_test.imu import Observations
 from icd.bulk import empty
@@ -65,3 +66,12 @@ def sample_records(pull_seq, flags, n_skipped, time_tag, dt, rate) -> np.ndarray
     out["pull_seq"], out["flags"], out["n_skipped"] = pull_seq, flags, n_skipped
     out["time_tag"], out["dt"], out["rate"] = time_tag, dt, rate
     return out
+
+
+def new_samples(obs: Observations, tags: np.ndarray) -> ImuSamples:
+    """The attitude task's samples of the 50 Hz path: each new message at its tag (stale pulls
+    repeat a message already given)."""
+    if obs.is_new.all():
+        return ImuSamples(tags, obs.gyro_angle, obs.gyro_valid, np.zeros(len(tags), bool))
+    new = obs.is_new
+    return ImuSamples(tags[new], obs.gyro_angle[new], obs.gyro_valid[new], np.zeros(int(new.sum()), bool))

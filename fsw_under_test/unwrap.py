@@ -3,11 +3,12 @@
 Every step is taken modulo 2**16 and the wrap count is chosen from what is physically expected:
 for the time tag the MET elapsed since the previous pull (no state: one vector operation), for
 a counter its previous increment rate times this step's IMU clock count. That second rule chains
-each new message to the one before it. Slow counters (the usual case) provably take the nearest
-congruent step in every row (_rule_holds); otherwise a vector guess is checked against the rule
-for every row at once and refined (each pass makes at least one more leading row exact); a guess
-that satisfies every row's rule is the sequential answer, since the rule fixes each row from the
-previous one. Rows still unsettled after a few passes are done one by one.
+each new message to the one before it. A vector guess is checked against the rule for every row at
+once: first the nearest congruent steps (right whenever each is within half a turn, less a count,
+of its expected step, the usual case), then refined guesses (each pass makes at least one more
+leading row exact). A guess that satisfies every row's rule is the sequential answer, since the
+rule fixes each row from the previous one. Rows still unsettled after a few passes are done one
+by one.
 """
 from __future__ import annotations
 
@@ -19,41 +20,34 @@ VECTOR_PASSES = 4
 
 def unwrap_step(raw_step: np.ndarray, expected: np.ndarray, modulus: int = MODULUS) -> np.ndarray:
     """The steps congruent to raw_step (mod modulus) nearest the expected steps."""
-    return raw_step + modulus * np.round((expected - raw_step) / modulus)
+    return raw_step + modulus * np.rint((expected - raw_step) / modulus)
 
 
-def counter_steps(raw: np.ndarray, tag_steps: np.ndarray, last_raw: np.ndarray, last_rate: np.ndarray) -> np.ndarray:
-    """Unwrapped counter increments (n, c) of n new messages: raw counters (n, c), their time-tag
-    steps (n,) in IMU counts, and the counters and increment rate (per count) before the first."""
-    stacked = np.vstack([last_raw, raw])
-    near = np.diff(stacked.astype(np.int16), axis=0).astype(np.int64)   # the nearest congruent steps
-    if len(near) and _rule_holds(near, tag_steps, last_rate):
-        return near
-    raw_step = np.diff(stacked.astype(np.int64), axis=0) % MODULUS
+def counter_steps(raw: np.ndarray, tag_steps: np.ndarray, last_raw: np.ndarray,
+                  last_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unwrapped counter increments (n, c) of n new messages and the increment rate (per IMU
+    count) of the last: raw counters (n, c), their time-tag steps (n,) in IMU counts, and the
+    counters and increment rate before the first."""
+    stacked = np.concatenate([last_raw[None].astype(raw.dtype), raw]).astype(np.int16)
+    near = (stacked[1:] - stacked[:-1]).astype(np.int64)         # int16 wraps: the nearest congruent steps
     step = tag_steps[:, None]
+    rate = near / step
+    expected = np.concatenate([last_rate[None], rate[:-1]]) * step
+    if (np.abs(expected - near) < MODULUS / 2 - 1).all():        # a count of margin: the rule picks near
+        return near, rate[-1]
+    raw_step = near % MODULUS
 
     def rule(d: np.ndarray) -> np.ndarray:
-        rate = np.vstack([last_rate, d[:-1] / step[:-1]])        # each row's previous increment rate
-        return unwrap_step(raw_step, rate * step)
+        return unwrap_step(raw_step, np.concatenate([last_rate[None], d[:-1] / step[:-1]]) * step)
 
     d = unwrap_step(raw_step, last_rate * step)                  # guess: the last rate held all second
     for _ in range(VECTOR_PASSES):
         refined = rule(d)
         if np.array_equal(refined, d):
-            return d.astype(np.int64)
+            return d.astype(np.int64), d[-1] / step[-1]
         d = refined
     rate = last_rate
     for i in range(len(d)):                                      # the rest one by one
         d[i] = unwrap_step(raw_step[i], rate * step[i])
         rate = d[i] / step[i]
-    return d.astype(np.int64)
-
-
-def _rule_holds(near: np.ndarray, tag_steps: np.ndarray, last_rate: np.ndarray) -> bool:
-    """Slow counters: if every nearest step d and every expected step (previous rate x step) are
-    within a quarter turn (less a count), the rule's rounding picks d itself in every row."""
-    if tag_steps.min() <= 0:
-        return False
-    limit = MODULUS / 4 - 1
-    largest = max(-int(near.min()), int(near.max())) * (tag_steps.max() / tag_steps.min())
-    return largest < limit and float(np.abs(last_rate).max()) * float(tag_steps[0]) < limit
+    return d.astype(np.int64), rate

@@ -118,3 +118,58 @@ def test_silent_link_exits_non_zero(fsw_link):
     recv_until(harness, lambda g: len(g) >= 2)
     assert proc.wait(15) != 0
     assert b"silent" in proc.stderr.read()
+
+
+def test_pipelined_seconds_in_one_write_are_answered_in_order(fsw_link):
+    """The harness may run a few seconds ahead: three seconds' pulls and SYNCs in one write."""
+    harness, proc = fsw_link
+    recv_until(harness, lambda g: len(g) >= 2)
+    messages = [imu_pull(seq, 200 + s + 0.01 * (seq % 100 + 1)) for s in range(3)
+                for seq in range(100 * s, 100 * s + 100)]
+    messages = [m for s in range(3) for m in messages[100 * s:100 * s + 100] + [Sync(200 + s)]]
+    harness.send_many([m.CAN_ID for m in messages], [m.encode() for m in messages])
+    got = recv_until(harness, lambda g: Ack(202) in g)
+    acks = [m.second for m in got if isinstance(m, Ack)]
+    seconds = [m for m in got if isinstance(m, FswSecond)]
+    assert acks == [200, 201, 202] and [m.second for m in seconds] == [200, 201, 202]
+    samples = [m.pull_seq for m in got if isinstance(m, FswSample)]
+    assert samples == list(range(300))
+    first_ack = got.index(Ack(200))
+    assert all(m.pull_seq < 100 for m in got[:first_ack] if isinstance(m, FswSample))
+    harness.send(Stop(202))
+    assert recv_until(harness, lambda g: bool(g)) == [Ack(202)]
+    assert proc.wait(10) == 0
+
+
+class RecordingEndpoint:
+    """An in-process link end: what the runtime sends, one list per send_many call."""
+    corrupted = 0
+
+    def __init__(self) -> None:
+        self.sends: list[list[tuple[int, bytes]]] = []
+
+    def send_many(self, can_ids, messages) -> None:
+        self.sends.append(list(zip(can_ids, messages)))
+
+
+def test_runtime_one_send_per_second_whatever_the_delivery():
+    """A second split over two deliveries, two seconds in one: each second's whole uplink
+    (samples, FSW_SECOND, FSW_ATTITUDE, FSW_ATT_COV, ACK) goes out in one send, in order."""
+    from fsw_under_test.build49 import Build49
+    from fsw_under_test.runtime import Runtime
+    endpoint = RecordingEndpoint()
+    runtime = Runtime(Build49(), endpoint)
+    stream = [(m.CAN_ID, m.encode()) for s in range(3) for m in
+              [imu_pull(seq, 300 + s + 0.01 * (seq % 100 + 1)) for seq in range(100 * s, 100 * s + 100)] + [Sync(300 + s)]]
+    assert not runtime.handle_many(stream[:50])
+    assert endpoint.sends == []
+    assert not runtime.handle_many(stream[50:250])                 # second 300 ends here, 301 begins
+    assert not runtime.handle_many(stream[250:])                   # the rest of 301, all of 302
+    assert runtime.handle_many([(Stop.CAN_ID, Stop(302).encode())])
+    assert len(endpoint.sends) == 4                                # three seconds, then the Stop's Ack
+    for second, sent in zip((300, 301, 302), endpoint.sends):
+        ids = [can_id for can_id, _ in sent]
+        assert ids == [FswSample.CAN_ID] * 100 + [FswSecond.CAN_ID, FswAttitude.CAN_ID, FswAttitudeCov.CAN_ID, Ack.CAN_ID]
+        assert Ack.decode(sent[-1][1]) == Ack(second) and FswSecond.decode(sent[-4][1]).second == second
+        assert [FswSample.decode(m).pull_seq for _, m in sent[:100]] == list(range(100 * (second - 300), 100 * (second - 299)))
+    assert endpoint.sends[3] == [(Ack.CAN_ID, Ack(302).encode())]

@@ -22,6 +22,8 @@ from fsw_under_test.attitude.increments import Increments
 
 DEG_H = np.pi / 180.0 / 3600.0   # deg/h -> rad/s
 EYE6 = np.eye(6)
+ATTITUDE_COLUMNS, BIAS_COLUMNS = EYE6[:, :3].copy(), EYE6[:, 3:].copy()
+PHI_BIAS_ROWS = EYE6[3:].copy()                # Phi's lower rows: [0, I]
 
 
 @lru_cache(maxsize=64)
@@ -99,11 +101,9 @@ class Mekf:
         self.q = quat.mul(self.q, dq)
         r = quat.matrix(dq)                  # Phi = [[R^T, -dt (I - [phi x] / 2)], [0, I]]
         hx, hy, hz = 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]
-        phi_mat = np.array([r[0], r[3], r[6], -dt, -dt * hz, -dt * -hy,
-                            r[1], r[4], r[7], -dt * -hz, -dt, -dt * hx,
-                            r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt,
-                            0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-                            0.0, 0.0, 0.0, 0.0, 0.0, 1.0]).reshape(6, 6)
+        phi_mat = np.concatenate([((r[0], r[3], r[6], -dt, -dt * hz, -dt * -hy),
+                                   (r[1], r[4], r[7], -dt * -hz, -dt, -dt * hx),
+                                   (r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt)), PHI_BIAS_ROWS])
         p = np.dot(np.dot(phi_mat, self.P), phi_mat.T)
         p += self.noise.discrete(dt, shape)
         self.P = _symmetric(p)
@@ -124,5 +124,5 @@ class Mekf:
         k, x = gain[:, :3], gain[:, 3].tolist()
         self.q = quat.mul(self.q, quat.from_rotvec((x[0], x[1], x[2])))
         self.bias = self.bias + x[3:]
-        ikh = np.concatenate([EYE6[:, :3] - k, EYE6[:, 3:]], axis=1)   # I - K H
+        ikh = np.concatenate([ATTITUDE_COLUMNS - k, BIAS_COLUMNS], axis=1)   # I - K H
         self.P = _symmetric(np.dot(np.dot(ikh, self.P), ikh.T) + np.dot(np.dot(k, r), k.T))

@@ -98,6 +98,9 @@ class Timeline:
             return EMPTY, np.eye(3)
         p = bisect_right(self.end, t0)            # first interval ending after t0
         q = bisect_left(self.start, t1) - 1       # last interval starting before t1
+        if p < q and self.start[0] <= t0 and t1 <= self.end[-1]:
+            run = self._inside(p, q, t0, t1)
+            return run, self.single_shape if self.single_shape is not None else self._shape(t0, t1, run.t)
         run = None
         if p <= q:
             run = self._piece(p, t0, t1)
@@ -114,6 +117,34 @@ class Timeline:
         if run is None:
             return EMPTY, np.zeros((3, 3))
         return run, self.single_shape if self.single_shape is not None else self._shape(t0, t1, run.t)
+
+    def _inside(self, p: int, q: int, t0: float, t1: float) -> Increments:
+        """The usual slice, p < q, no extrapolation: interval p from t0 on, p+1..q-1 whole, q up to
+        t1; the same sums as joining the three runs with Increments.then."""
+        s_p, e_p, s_q, e_q = self.start[p], self.end[p], self.start[q], self.end[q]
+        ax, ay, az = self._inc[p].tolist()
+        if t0 > s_p:
+            f = (e_p - t0) / (e_p - s_p)
+            ax, ay, az, tau = ax * f, ay * f, az * f, e_p - t0
+        else:
+            tau = e_p - s_p
+        bx, by, bz = self._inc[q].tolist()
+        if t1 < e_q:
+            f = (t1 - s_q) / (e_q - s_q)
+            bx, by, bz, sigma = bx * f, by * f, bz * f, t1 - s_q
+        else:
+            sigma = e_q - s_q
+        y = self.prefix.range(p + 1, q)                     # the whole intervals between
+        (yx, yy, yz), (cx, cy, cz), (wx, wy, wz), ty = y.s, y.c, y.w, y.t
+        # X = (a, tau) then Y: S = a + S_Y, C = C_Y + a x S_Y, W = W_Y + tau S_Y - a T_Y
+        sx, sy, sz = ax + yx, ay + yy, az + yz
+        cx, cy, cz = cx + (ay * yz - az * yy), cy + (az * yx - ax * yz), cz + (ax * yy - ay * yx)
+        wx, wy, wz = wx + tau * yx - ax * ty, wy + tau * yy - ay * ty, wz + tau * yz - az * ty
+        t = tau + ty
+        # then Z = (b, sigma): S += b, C += S x b, W += T b - S sigma
+        return Increments((sx + bx, sy + by, sz + bz), t + sigma,
+                          (cx + (sy * bz - sz * by), cy + (sz * bx - sx * bz), cz + (sx * by - sy * bx)),
+                          (wx + t * bx - sx * sigma, wy + t * by - sy * sigma, wz + t * bz - sz * sigma))
 
     def _piece(self, i: int, t0: float, t1: float) -> Increments:
         s, e = self.start[i], self.end[i]

@@ -11,6 +11,7 @@ only valid ones (status bit and a unit quaternion) become measurements.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -65,8 +66,21 @@ class Measurements:
 
 
 def tracker_variance(raw: np.ndarray, params: TrackerParams) -> np.ndarray:
-    var = np.asarray(raw, float) * np.asarray(params.cov_scale) + np.asarray(params.cov_bias)
-    return np.maximum(var, 0.0)
+    scale, bias = _coding(params.cov_scale, params.cov_bias)
+    return np.maximum(np.asarray(raw, float) * scale + bias, 0.0)
+
+
+@lru_cache(maxsize=16)
+def _coding(scale: tuple, bias: tuple) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(scale, float), np.asarray(bias, float)
+
+
+@lru_cache(maxsize=16)
+def _correction(name: str, alignment_arcsec: tuple | None) -> np.ndarray | None:
+    """exp(-A m_T) for a ground-calibrated misalignment; None for none (composing with exp(-0)
+    would only renormalise)."""
+    mis = np.asarray(alignment_arcsec or (0.0, 0.0, 0.0), float) * ARCSEC
+    return np.array(quat.from_rotvec(tuple((-(ALIGNMENT_MATRICES[name] @ mis)).tolist()))) if mis.any() else None
 
 
 def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerParams) -> Measurements:
@@ -74,22 +88,20 @@ def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerPa
     in epoch order (stable: ties keep the bus order)."""
     q_raw = records["q"] * QUATERNION_LSB
     norm = np.sqrt(np.einsum("ij,ij->i", q_raw, q_raw))
-    rows = np.flatnonzero((records["status"] & TRACKER_VALID).astype(bool)
-                          & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE))
-    epoch = records["tag_met"][rows] - params.latency_s
-    if (epoch[1:] < epoch[:-1]).any():
-        order = np.argsort(epoch, kind="stable")
-        rows, epoch = rows[order], epoch[order]
-    names = np.asarray(names, "<U4")[rows]
-    q_nom = quat.normalise_rows(q_raw[rows] / norm[rows, None])
-    var = tracker_variance(records["cov"][rows], params)
-    q, r = np.empty_like(q_nom), np.empty((len(rows), 3, 3))
-    for name in set(names.tolist()):
-        at = names == name if len(set(names.tolist())) > 1 else slice(None)
-        a = ALIGNMENT_MATRICES[name]
-        mis = np.asarray(params.alignment_arcsec.get(name, (0.0, 0.0, 0.0)), float) * ARCSEC
-        # composing with exp(-0) only renormalises (what mul_rows would do)
-        q[at] = quat.mul_rows(q_nom[at], np.array(quat.from_rotvec(tuple((-(a @ mis)).tolist())))) \
-            if mis.any() else quat.normalise_rows(q_nom[at])
+    valid = (records["status"] & TRACKER_VALID).astype(bool) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+    names = np.asarray(names, "<U4")
+    epoch = records["tag_met"] - params.latency_s
+    if not valid.all() or (epoch[1:] < epoch[:-1]).any():
+        rows = np.flatnonzero(valid)
+        rows = rows[np.argsort(epoch[rows], kind="stable")]
+        records, names, q_raw, norm, epoch = records[rows], names[rows], q_raw[rows], norm[rows], epoch[rows]
+    q_nom = quat.normalise_rows(q_raw / norm[:, None])
+    var = tracker_variance(records["cov"], params)
+    q, r = np.empty_like(q_nom), np.empty((len(names), 3, 3))
+    present = set(names.tolist())
+    for name in present:
+        at = names == name if len(present) > 1 else slice(None)
+        a, fix = ALIGNMENT_MATRICES[name], _correction(name, params.alignment_arcsec.get(name))
+        q[at] = quat.normalise_rows(q_nom[at]) if fix is None else quat.mul_rows(q_nom[at], fix)
         r[at] = (a * var[at][:, None, :]) @ a.T
     return Measurements(names, epoch, q, q_nom, r, var)

@@ -28,7 +28,8 @@ from harness.scoring import Summary
 from devices.ssiru import imu_clock_from_profile
 
 EXIT_PASS, EXIT_FAIL, EXIT_BROKEN = 0, 1, 3
-SERIAL_WINDOW = 4          # major frames in flight on serial (a pty buffers ~15 of them)
+SERIAL_WINDOW = 4          # major frames in flight at most (a pty buffers ~15 of them)
+FRAMES_PER_SECOND = {"canfd": 215, "can": 1180}    # both directions, paper profile with an attitude FSW
 
 
 @dataclass
@@ -97,11 +98,16 @@ def run_metadata(profile: Profile, options: RunOptions, seed: int, duration: flo
 
 
 def _window(options: RunOptions, link: HarnessLink) -> int:
-    """Serial ptys buffer several frames each way; udp_multicast has no flow control at all, so CAN
-    stays in lockstep (a frame's ~215 datagrams fit the smallest default socket buffers)."""
+    """Major frames in flight (virtual clock). A pty buffers ~15 frames each way; udp_multicast has
+    no flow control, so on CAN as many as half its receive buffer holds (it receives both
+    directions: ~215 frames a second on CAN FD, ~1,180 on classic CAN), at least 1."""
     if options.window is not None:
         return options.window
-    return SERIAL_WINDOW if link.kind == "serial" else 1
+    capacity = getattr(link.endpoint.transport, "capacity", None)
+    if link.kind == "serial" or capacity is None:
+        return SERIAL_WINDOW if link.kind == "serial" else 1
+    per_second = FRAMES_PER_SECOND[link.kind]
+    return max(1, min(SERIAL_WINDOW, capacity // (2 * per_second)))
 
 
 def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: bool) -> None:

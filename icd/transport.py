@@ -288,6 +288,7 @@ class CanTransport(Transport):
         if max_rate is None and capacity is not None and capacity < UNPACED_DATAGRAMS:
             max_rate = UDP_MULTICAST_MAX_RATE
         self._pace = _TokenBucket(max_rate, burst) if max_rate else None
+        self.capacity = capacity                 # frames the receive buffer holds (None: not udp_multicast)
         self._drain_udp = _UdpDrain(bus) if capacity is not None else None
         self._ids: list[int] = []
         self._datas: list[bytes] = []

@@ -85,15 +85,31 @@ class ConstraintBuffer:
         return self.u[:self.size][keep], self.lo[:self.size][keep], self.hi[:self.size][keep]
 
 
+def _pushed(delta: np.ndarray, lo: np.ndarray) -> np.ndarray:
+    return np.flatnonzero(delta < lo)                      # (few) puts delayed past the lower edge
+
+
+def _pushed_values(delta, lo, hi, lam: float, pushed: np.ndarray) -> np.ndarray:
+    return lam * (delta[pushed] - lo[pushed]) + np.log(-np.expm1(-lam * (hi[pushed] - lo[pushed])))
+
+
+def bracket_values(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float) -> np.ndarray:
+    """Log-likelihood of each bracket (bracket_terms' first part)."""
+    value = np.log(-np.expm1(-lam * (hi - delta)))
+    pushed = _pushed(delta, lo)
+    value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
+    return value
+
+
 def bracket_terms(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float):
     """Log-likelihood of each bracket and its first and second derivatives in delta."""
     z_hi = lam * (hi - delta)
-    pushed = delta < lo
-    q = np.exp(-z_hi) / -np.expm1(-z_hi)                   # 1 / expm1(z_hi), overflow-free
-    value = np.where(pushed, lam * (delta - lo) + np.log(-np.expm1(-lam * (hi - lo))),
-                     np.log(-np.expm1(-z_hi)))
-    d1 = np.where(pushed, lam, -lam * q)
-    d2 = np.where(pushed, 0.0, -lam * lam * q * (1.0 + q))
+    m1 = -np.expm1(-z_hi)
+    q = np.exp(-z_hi) / m1                                 # 1 / expm1(z_hi), overflow-free
+    value, d1, d2 = np.log(m1), -lam * q, -lam * lam * q * (1.0 + q)
+    pushed = _pushed(delta, lo)
+    value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
+    d1[pushed], d2[pushed] = lam, 0.0
     return value, d1, d2
 
 
@@ -208,6 +224,11 @@ class WindowBracketFit:
         s_drift = self.cfg.drift_sigma_ppm_per_h * 1e-6 / 3600.0 / 2 * SCALE_S ** 2
         return np.array([1.0, s_rate ** -2, s_drift ** -2])
 
+    @staticmethod
+    def _value(beta, x, lo, hi, lam, info) -> float:
+        """The objective alone (the line search needs no derivatives)."""
+        return float(bracket_values(x @ beta, lo, hi, lam).sum()) - 0.5 * float(info @ beta ** 2)
+
     def _objective(self, beta, x, lo, hi, lam, info) -> tuple[float, np.ndarray, np.ndarray]:
         value, d1, d2 = bracket_terms(x @ beta, lo, hi, lam)
         f = float(value.sum()) - 0.5 * float(info @ beta ** 2)
@@ -226,13 +247,13 @@ class WindowBracketFit:
             room = np.where(dx > 0, (hi - x @ beta) / np.where(dx > 0, dx, 1.0), np.inf)
             alpha = min(1.0, 0.99 * float(room.min()))
             while alpha > 1e-12:
-                f_new, g_new, h_new = self._objective(beta + alpha * step, x, lo, hi, lam, info)
-                if f_new >= f + 1e-4 * alpha * float(g @ step):
+                if self._value(beta + alpha * step, x, lo, hi, lam, info) >= f + 1e-4 * alpha * float(g @ step):
                     break
                 alpha *= 0.5
             else:
                 break
-            beta, f, g, h = beta + alpha * step, f_new, g_new, h_new
+            beta = beta + alpha * step
+            f, g, h = self._objective(beta, x, lo, hi, lam, info)
             if float(np.abs(alpha * dx).max()) < 1e-9:
                 break
         self.beta = beta

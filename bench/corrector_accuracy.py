@@ -21,7 +21,7 @@ from fsw_under_test.build49 import Build49     # noqa: E402
 from fsw_under_test.ours import Ours           # noqa: E402
 from harness.profile import Profile, load_profile   # noqa: E402
 from harness.scenario import Scenario          # noqa: E402
-from icd.messages import SAMPLE_TAG_VALID, ImuPull  # noqa: E402
+from icd.messages import SAMPLE_TAG_VALID      # noqa: E402
 
 LOST = {"noisy_bus": 0.01}
 
@@ -36,20 +36,19 @@ def score(profile: Profile, lost: float) -> dict:
         t = frame.truth
         truth = dict(zip(t.msg_index.tolist(), t.msg_sample_met))
         index_of = dict(zip(t.pull_seq.tolist(), t.pull_index.tolist()))
-        pulls = [(e.message, e.message.imu_message) for e in frame.events if isinstance(e.message, ImuPull)]
-        pulls = [p for p in pulls if rng.random() >= lost]
+        pulls = frame.pulls[rng.random(len(frame.pulls)) >= lost]
         messages += t.messages_in_second
         for name, fsw in fsws.items():
             start = time.process_time()
-            for pull, imu in pulls:
-                fsw.on_pull(pull, imu)
-            report = fsw.end_of_second(frame.second)
+            report = fsw.on_second(frame.second, pulls, frame.trackers[:0], [])
             cpu[name] += time.process_time() - start
             if name == "ours":
                 drift = report.drift_ppm
             if frame.second >= warm_end:
-                errors[name] += [s.time_tag - truth[index_of[s.pull_seq]] for s in report.samples
-                                 if s.flags & SAMPLE_TAG_VALID and index_of[s.pull_seq] in truth]
+                s = report.samples
+                for seq, tag, flags in zip(s["pull_seq"].tolist(), s["time_tag"].tolist(), s["flags"].tolist()):
+                    if flags & SAMPLE_TAG_VALID and index_of[seq] in truth:
+                        errors[name].append(tag - truth[index_of[seq]])
     out = {name: (float(np.sqrt(np.mean(np.square(e)))), float(np.max(np.abs(e)))) for name, e in errors.items()}
     return {**out, "us_per_msg": {n: 1e6 * c / messages for n, c in cpu.items()}, "drift": drift}
 

@@ -22,7 +22,7 @@ from harness.profile import parse_profile
 from harness.recording import FAULTS
 from harness.runner import RunOptions, run
 from icd.framing import Frame, make_framing
-from icd.messages import UPLINK, Ack, FswSecond, ImuPull, Sync, TrackerMessage
+from icd.messages import UPLINK, Ack, FswAttitude, FswAttitudeCov, FswSecond, ImuPull, Sync, TrackerMessage
 from run_tables import load
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -288,3 +288,16 @@ def test_serial_url_over_a_socket_pair(tmp_path):
     assert result.exit_code == 0, result.broken_detail
     assert len(data.batch.samples) == 500
     assert data.messages(FswSecond)[-1].frames_corrupted == 0
+
+
+@needs_unshare
+def test_serial_and_can_give_identical_fsw_outputs(tmp_path, serial_runs):
+    """The FSW sees the same messages in the same order on every link (pipelined or not): its
+    outputs, samples and attitude included, are identical."""
+    _, serial = serial_runs[0]
+    done = _cli(tmp_path, "--link", "can", "--fsw", "build49", "--seed", "11")
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    can = load(tmp_path / "out" / "run.mcap")
+    assert can.batch.samples.tobytes() == serial.batch.samples.tobytes()
+    for cls in (FswSecond, FswAttitude, FswAttitudeCov):
+        assert [m.encode() for m in can.messages(cls)] == [m.encode() for m in serial.messages(cls)], cls.NAME

@@ -69,7 +69,7 @@ class ImuUnwrapper:
         raw = pulls.view(COUNTERS)["counters"]
         first = self._last is None and len(met) > 0      # the run's first pull starts the counts
         if first:
-            self._last, self._counts, self._raw = (float(met[0]), int(tag[0])), raw[0].astype(np.int64), raw[0]
+            self._last, self._counts, self._raw = (float(met[0]), int(tag[0])), raw[0].astype(np.int64), raw[0].copy()
         if not len(met):
             return self._observations(pulls, met, np.zeros(0, bool), np.zeros(0, np.int64), tag,
                                       np.zeros(0, np.int64), np.zeros((0, 8), np.int64))

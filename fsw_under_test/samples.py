@@ -33,21 +33,19 @@ class CountRates:
     def rates(self, obs: Observations) -> tuple[np.ndarray, np.ndarray]:
         """Body rates (n, 3) and IMU-clock dt (n,) of the pulls; NaN where stale or first."""
         rates, dts = np.full((len(obs), 3), np.nan), np.full(len(obs), np.nan)
-        new = np.flatnonzero(obs.is_new)
-        if not len(new):
+        rows = np.nonzero(obs.is_new)[0]
+        if not len(rows):
             return rates, dts
-        time, angle, valid = obs.imu_time[new], obs.gyro_angle[new], obs.gyro_valid[new]
-        if self._last is not None:
-            t0, a0, v0 = self._last
-            rows = new
-            before = (np.concatenate([[t0], time[:-1]]), np.vstack([a0, angle[:-1]]), np.vstack([v0, valid[:-1]]))
-        else:                                    # the run's first message has no rate
-            rows, time, angle, valid = new[1:], time[1:], angle[1:], valid[1:]
-            before = (obs.imu_time[new[:-1]], obs.gyro_angle[new[:-1]], obs.gyro_valid[new[:-1]])
-        self._last = (float(obs.imu_time[new[-1]]), obs.gyro_angle[new[-1]], obs.gyro_valid[new[-1]])
+        time, angle, valid = obs.imu_time[rows], obs.gyro_angle[rows], obs.gyro_valid[rows]
+        if self._last is None:                   # the run's first message has no rate
+            self._last, rows = (time[0], angle[0], valid[0]), rows[1:]
+            time, angle, valid = time[1:], angle[1:], valid[1:]
+        t0, a0, v0 = self._last
+        self._last = (time[-1], angle[-1], valid[-1]) if len(rows) else self._last
         if len(rows):
-            dts[rows] = time - before[0]
-            rates[rows] = body_rates(angle - before[1], dts[rows], valid & before[2])
+            dts[rows] = time - np.concatenate([[t0], time[:-1]])
+            rates[rows] = body_rates(angle - np.concatenate([a0[None], angle[:-1]]), dts[rows],
+                                     valid & np.concatenate([v0[None], valid[:-1]]))
         return rates, dts
 
 

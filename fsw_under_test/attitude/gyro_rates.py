@@ -8,7 +8,6 @@ increment phi; fewer than 3 valid gyros give no increment (NaN row).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -24,6 +23,7 @@ class GyroCalibration:
     axes: np.ndarray = field(default_factory=lambda: GYRO_AXES.copy())   # (4, 3) input axes, body
     scale_factor: np.ndarray = field(default_factory=lambda: np.zeros(4))
     asym_scale_factor: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    solvers: dict = field(default_factory=dict, init=False, compare=False, repr=False)   # per gyro set
 
     @classmethod
     def from_flight_params(cls, misalignment_arcsec=None, scale_factor_ppm=None,
@@ -43,9 +43,15 @@ class GyroCalibration:
     def axis_angles(self, d_angle: np.ndarray) -> np.ndarray:
         """Sensed increments (n, 4) -> true angles about the input axes (bias still in)."""
         d_angle = np.asarray(d_angle, float)
-        if not (self.scale_factor.any() or self.asym_scale_factor.any()):
+        if self.unscaled:
             return d_angle                       # what the division by 1 would give
         return d_angle / (1.0 + self.scale_factor + self.asym_scale_factor * np.sign(d_angle))
+
+    @property
+    def unscaled(self) -> bool:
+        if "unscaled" not in self.solvers:
+            self.solvers["unscaled"] = not (self.scale_factor.any() or self.asym_scale_factor.any())
+        return self.solvers["unscaled"]
 
 
 KEY_WEIGHTS = np.array([1, 2, 4, 8])
@@ -55,17 +61,16 @@ def _mask_key(mask: np.ndarray) -> int:
     return int(np.dot(mask.astype(int), KEY_WEIGHTS))
 
 
-@lru_cache(maxsize=64)
-def _solver(axes_bytes: bytes, key: int) -> tuple[np.ndarray, np.ndarray]:
-    axes = np.frombuffer(axes_bytes).reshape(4, 3)
-    use = np.array([bool(key & b) for b in (1, 2, 4, 8)])
-    g = axes[use]
-    return np.linalg.pinv(g), np.linalg.inv(g.T @ g)
+ALL_GYROS = 15
 
 
-def solver(cal: GyroCalibration, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(pinv (3, k), noise shape (G^T G)^-1 (3, 3)) for the gyros in mask (>= 3)."""
-    return _solver(np.ascontiguousarray(cal.axes, float).tobytes(), _mask_key(mask))
+def solver(cal: GyroCalibration, mask: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+    """(pinv (3, k), noise shape (G^T G)^-1 (3, 3)) for the gyros in mask (>= 3), or its key."""
+    key = mask if isinstance(mask, int) else _mask_key(mask)
+    if key not in cal.solvers:
+        g = cal.axes[[bool(key & b) for b in (1, 2, 4, 8)]]
+        cal.solvers[key] = np.linalg.pinv(g), np.linalg.inv(g.T @ g)
+    return cal.solvers[key]
 
 
 def body_increments(d_angle: np.ndarray, valid: np.ndarray, cal: GyroCalibration) -> np.ndarray:
@@ -73,6 +78,8 @@ def body_increments(d_angle: np.ndarray, valid: np.ndarray, cal: GyroCalibration
     NaN rows where fewer than 3 are valid."""
     d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(valid).astype(bool)
     angles = cal.axis_angles(d_angle)
+    if valid.all():                                       # the usual case: every gyro, all second
+        return angles @ solver(cal, ALL_GYROS)[0].T
     keys = valid @ KEY_WEIGHTS                            # one integer per validity mask
     if len(keys) and np.all(keys == keys[0]):            # the usual case: one gyro set all second
         mask = valid[0]

@@ -79,8 +79,11 @@ def inverse3(m: list[float]) -> tuple[tuple[float, ...], ...]:
             (co[2] / det, (b * g - a * h) / det, (a * e - b * d) / det))
 
 
-def _symmetric(p: np.ndarray) -> np.ndarray:
-    return 0.5 * (p + p.T)
+def _symmetrised(p: np.ndarray) -> np.ndarray:
+    """(p + p^T) / 2, in place (p is a fresh product; numpy buffers the overlapping transpose)."""
+    p += p.T
+    p *= 0.5
+    return p
 
 
 @dataclass
@@ -106,7 +109,7 @@ class Mekf:
                                    (r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt)), PHI_BIAS_ROWS])
         p = np.dot(np.dot(phi_mat, self.P), phi_mat.T)
         p += self.noise.discrete(dt, shape)
-        self.P = _symmetric(p)
+        self.P = _symmetrised(p)
         self.met += dt
 
     def innovation(self, q_meas: quat.Quat, r: tuple[float, ...]) -> Innovation:
@@ -125,4 +128,6 @@ class Mekf:
         self.q = quat.mul(self.q, quat.from_rotvec((x[0], x[1], x[2])))
         self.bias = self.bias + x[3:]
         ikh = np.concatenate([ATTITUDE_COLUMNS - k, BIAS_COLUMNS], axis=1)   # I - K H
-        self.P = _symmetric(np.dot(np.dot(ikh, self.P), ikh.T) + np.dot(np.dot(k, r), k.T))
+        p = np.dot(np.dot(ikh, self.P), ikh.T)
+        p += np.dot(np.dot(k, r), k.T)
+        self.P = _symmetrised(p)

@@ -3,7 +3,8 @@
 The real-time factor is the run's own `realtime_factor` metric: MET seconds per wall second from
 the first to the last frame across the bus (FSW start-up and the reports are left out). Peak RSS
 of the harness is measured from outside (wait4 of the `hil run` process, reports included), of
-the FSW by the harness (wait4 of its child). CAN runs use udp_multicast in a private network
+the FSW by the harness (its VmHWM, sampled about once a second); CPU per simulated second of
+both, up to STOP (start-up included, reports not). CAN runs use udp_multicast in a private network
 namespace (skipped where `unshare -rn` is not permitted). Prints figures; asserts nothing.
 
     python bench/realtime_factor.py [--duration 3600] [--fsw build47 build49 ours] [--link serial canfd can]
@@ -34,7 +35,8 @@ def main() -> None:
     args = parser.parse_args()
     can_ok = netns.unshare_available()
     print(f"virtual clock, {args.duration:g} s of {args.profile.name}")
-    print(f"{'link':28s} {'fsw':8s} {'x real time':>11s} {'harness MB':>10s} {'FSW MB':>7s} {'MCAP B/s':>9s} {'wall s':>7s}")
+    print(f"{'link':28s} {'fsw':8s} {'x real time':>11s} {'harness MB':>10s} {'FSW MB':>7s} {'MCAP B/s':>9s} "
+          f"{'wall s':>7s} {'CPU ms/s: harness':>17s} {'FSW':>5s}")
     with tempfile.TemporaryDirectory() as tmp:
         for link in args.link:
             if link != "serial" and not can_ok:
@@ -51,7 +53,8 @@ def main() -> None:
                 metrics = summary(out)["metrics"]
                 print(f"{NAMES[link]:28s} {Path(fsw).name:8s} {metrics['realtime_factor']:11.0f} {m.peak_rss_mb:10.0f} "
                       f"{metrics.get('fsw_peak_rss_mb') or float('nan'):7.0f} {mcap_bytes_per_second(out):9.0f} "
-                      f"{m.wall_s:7.1f}")
+                      f"{m.wall_s:7.1f} {metrics.get('harness_cpu_ms_per_s') or float('nan'):17.2f} "
+                      f"{metrics.get('fsw_cpu_ms_per_s') or float('nan'):5.2f}")
 
 
 if __name__ == "__main__":

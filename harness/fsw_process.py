@@ -46,7 +46,8 @@ class FswProcess:
     popen: subprocess.Popen
     stderr_path: Path
     _stderr: object = field(repr=False, default=None)
-    peak_rss_kb: int | None = None      # VmHWM as last sampled (sample_memory), while it ran
+    peak_rss_kb: int | None = None      # VmHWM as last sampled (sample_resources), while it ran
+    cpu_s: float | None = None          # user + system CPU as last sampled
 
     @classmethod
     def start(cls, argv: list[str], env: dict[str, str], stderr_path: Path) -> "FswProcess":
@@ -64,16 +65,19 @@ class FswProcess:
         """Exit code once the process has ended, else None."""
         return self.popen.poll()
 
-    def sample_memory(self) -> None:
-        """Read the FSW's peak RSS so far (VmHWM; wait4's ru_maxrss would count the harness's
-        pages the child shared between fork and exec)."""
+    def sample_resources(self) -> None:
+        """Read the FSW's peak RSS so far (VmHWM; wait4's ru_maxrss would count the harness's pages
+        the child shared between fork and exec) and its CPU time, from /proc."""
         try:
             status = Path(f"/proc/{self.pid}/status").read_text()
+            stat = Path(f"/proc/{self.pid}/stat").read_text()
         except OSError:
             return
         for line in status.splitlines():
             if line.startswith("VmHWM:"):
                 self.peak_rss_kb = max(self.peak_rss_kb or 0, int(line.split()[1]))
+        ticks = stat[stat.rindex(")") + 2:].split()          # fields from 3 on: utime is 14, stime 15
+        self.cpu_s = (int(ticks[11]) + int(ticks[12])) / os.sysconf("SC_CLK_TCK")
 
     def wait(self, timeout: float) -> int | None:
         try:

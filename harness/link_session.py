@@ -133,7 +133,10 @@ class LinkSession:
         self._wait_for(lambda: self.ready and self.hello is not None, self.ready_timeout_s, "Hello and ACK(READY)")
         self._close_oldest()          # the preamble record: Hello and ACK(READY)
         name = self.hello.name.rstrip(b"\0").decode("ascii", "replace")
-        self.recorder.event("fsw_ready", self.met, self._orphans.record.second, name=name)
+        if self.fsw is not None:
+            self.fsw.sample_resources()
+        self.recorder.event("fsw_ready", self.met, self._orphans.record.second, name=name,
+                            harness_cpu_s=time.process_time(), fsw_cpu_s=None if self.fsw is None else self.fsw.cpu_s)
 
     def second(self, frame: MajorFrame) -> None:
         """Send one major frame (waiting first while `window` frames are in flight)."""
@@ -151,19 +154,20 @@ class LinkSession:
         if self.realtime:
             self._check_overdue()
         if self.fsw is not None and now - self._memory_sampled >= 1.0:
-            self.fsw.sample_memory()
+            self.fsw.sample_resources()
             self._memory_sampled = now
 
     def stop(self, last_second: int) -> None:
         """STOP(last) once every frame is acknowledged; its ACK closes the run's last record."""
         self._wait_for(lambda: not self.open, self.ack_timeout_s, "the last ACKs")
         if self.fsw is not None:
-            self.fsw.sample_memory()
+            self.fsw.sample_resources()
         self.open.append(_Open(SecondRecord(last_second + 1), self.met))
         self._take_orphans()
         self._send_control(Stop(last_second), self.met)
         self._wait_for(lambda: not self.open, self.ack_timeout_s, f"ACK({last_second}) to STOP")
-        self.recorder.event("stopped", self.met, last_second + 1, second=last_second)
+        self.recorder.event("stopped", self.met, last_second + 1, second=last_second, harness_cpu_s=time.process_time(),
+                            fsw_cpu_s=None if self.fsw is None else self.fsw.cpu_s)
 
     def finish(self) -> None:
         """Write every frame still open, as far as it got (a crash, a dead link, an interrupt)."""

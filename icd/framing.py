@@ -9,6 +9,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Sequence
 
+import struct
+from binascii import crc_hqx as _crc_hqx
+
 from cobs.cobs import DecodeError, decode as cobs_decode, encode as cobs_encode
 
 from .messages import Message, crc16, message_types_by_id
@@ -18,6 +21,7 @@ CAN_SEGMENT_PAYLOAD = 7            # classic CAN: 1 header byte + 7 data bytes p
 SERIAL_DELIMITER = b"\x00"
 _ID_BYTES = 2                      # serial: CAN id, little-endian, ahead of the message
 _LINK_CRC_BYTES = 2                # serial: CRC-16 over id + message (the message CRC misses the id)
+_U16 = struct.Struct("<H")
 
 
 @dataclass(frozen=True)
@@ -99,10 +103,10 @@ class SerialFraming(Framing):
     kind = "serial"
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        frames = []
+        frames, crc, pack = [], _crc_hqx, _U16.pack
         for can_id, message in zip(can_ids, messages):
-            body = can_id.to_bytes(_ID_BYTES, "little") + message
-            frames.append(cobs_encode(body + crc16(body).to_bytes(_LINK_CRC_BYTES, "little")) + SERIAL_DELIMITER)
+            body = pack(can_id) + message
+            frames.append(cobs_encode(body + pack(crc(body, 0xFFFF))) + SERIAL_DELIMITER)
         return [-1] * len(frames), frames, [1] * len(frames)
 
     def decoder(self) -> SerialDecoder:
@@ -160,10 +164,11 @@ class SerialDecoder(Decoder):
         except DecodeError:
             return None
         n = len(raw) - _LINK_CRC_BYTES
-        if n <= _ID_BYTES or crc16(raw[:n]) != int.from_bytes(raw[n:], "little"):
+        if n <= _ID_BYTES or _crc_hqx(raw[:n], 0xFFFF) != raw[n] | raw[n + 1] << 8:
             return None
         can_id = raw[0] | raw[1] << 8
-        if self._sizes.get(can_id) != n - _ID_BYTES or crc16(raw[_ID_BYTES:n - 2]) != raw[n - 2] | raw[n - 1] << 8:
+        if self._sizes.get(can_id) != n - _ID_BYTES or \
+                _crc_hqx(raw[_ID_BYTES:n - 2], 0xFFFF) != raw[n - 2] | raw[n - 1] << 8:
             return None
         return can_id, raw[_ID_BYTES:n]
 

@@ -48,6 +48,17 @@ class Derived:
     attitude: np.ndarray                   # harness.scoring.attitude_join.ROW rows
 
 
+def cpu_metrics(events: list[Event], sim_seconds: int) -> dict:
+    """CPU per simulated second of each process, from FSW ready to STOP (start-up and reports left out)."""
+    ready = [e.details for e in events if e.kind == "fsw_ready"]
+    stop = [e.details for e in events if e.kind == "stopped"]
+    out = {}
+    for who in ("harness", "fsw"):
+        a, b = (x[-1].get(f"{who}_cpu_s") if x else None for x in (ready, stop))
+        out[f"{who}_cpu_ms_per_s"] = 1e3 * (b - a) / sim_seconds if a is not None and b is not None and sim_seconds else None
+    return out
+
+
 class Scorer:
     def __init__(self, setup: ScoringSetup) -> None:
         self.setup = setup
@@ -100,6 +111,7 @@ class Scorer:
         metrics = self.metrics()
         exits = [e.details.get("peak_rss_kb") for e in events if e.kind == "fsw_exit"]
         metrics["fsw_peak_rss_mb"] = exits[-1] / 1024 if exits and exits[-1] else None
+        metrics.update(cpu_metrics(events, self.sim_seconds))
         results = evaluate(self.setup.criteria, metrics)
         broken = broken_reason(events, complete)
         s = self.setup

@@ -26,7 +26,7 @@ from harness.links import FAULT_CODES, DownlinkFaults, HarnessLink
 from harness.recording import Frames, RunRecorder, SecondRecord
 from harness.recording.layout import MESSAGE_TOPICS, PACING
 from harness.scenario import MajorFrame
-from icd.bulk import decode_records, encode_records
+from icd.bulk import decode_records
 from icd.framing import SERIAL_DELIMITER
 from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, Hello, ImuPull, Stop, Sync,
                           message_types_by_id)
@@ -181,34 +181,19 @@ class LinkSession:
     # --- downlink -----------------------------------------------------------------------
     def _send_frame(self, frame: MajorFrame) -> None:
         """The frame's pulls and tracker messages, in bus order, in one batch."""
-        is_tracker, rows = frame.bus_order()
-        pulls, trackers = encode_records(frame.pulls), encode_records(frame.trackers)
-        messages, ids, mets = [], [], []
-        for trk, row in zip(is_tracker.tolist(), rows.tolist()):
-            if trk:
-                messages.append(trackers[row])
-                ids.append(int(frame.tracker_ids[row]))
-                mets.append(float(frame.pull_met[frame.tracker_after[row]]))
-            else:
-                messages.append(pulls[row])
-                ids.append(ImuPull.CAN_ID)
-                mets.append(float(frame.pull_met[row]))
-        self._send(ids, messages, mets, data=True)
+        self._send(*frame.downlink(), data=True)
 
     def _paced(self, frame: MajorFrame) -> None:
         """Realtime: each message at its MET on the wall clock; the lag of each pull is recorded."""
-        is_tracker, rows = frame.bus_order()
-        pulls, trackers = encode_records(frame.pulls), encode_records(frame.trackers)
+        ids, messages, mets = frame.downlink()
         if self._wall0 is None:
             self._wall0, self._met0 = time.perf_counter(), float(frame.pull_met[0])
-        for trk, row in zip(is_tracker.tolist(), rows.tolist()):
-            met = float(frame.pull_met[frame.tracker_after[row]] if trk else frame.pull_met[row])
+        for can_id, message, met in zip(ids, messages, mets):
             target = self._wall0 + (met - self._met0)
             self._pump_until(target)
             lag = time.perf_counter() - target
-            self._send([int(frame.tracker_ids[row]) if trk else ImuPull.CAN_ID], [trackers[row] if trk else pulls[row]],
-                       [met], data=True)
-            if not trk:
+            self._send([can_id], [message], [met], data=True)
+            if can_id == ImuPull.CAN_ID:
                 self.open[-1].pacing.append((met, lag, math.nan))
 
     def _send_control(self, message, met: float) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
-from icd.bulk import crc_fill, empty, from_record
+from icd.bulk import crc_fill, empty, encode_records, from_record
 from icd.messages import TRACKER_CAN_IDS, ImuPull, Message, message_types_by_id
 
 from harness.dispersions import disperse
@@ -80,6 +80,19 @@ class MajorFrame:
         keys = np.concatenate([2 * np.arange(len(self.pulls)), 2 * self.tracker_after + 1])
         order = np.argsort(keys, kind="stable")
         return order >= len(self.pulls), np.where(order >= len(self.pulls), order - len(self.pulls), order)
+
+    def downlink(self) -> tuple[list[int], list[bytes], list[float]]:
+        """(CAN id, encoded message, MET of the pull it goes with) of each message in bus order."""
+        is_tracker, rows = self.bus_order()
+        encoded = encode_records(self.pulls) + encode_records(self.trackers)
+        ids = np.full(len(rows), ImuPull.CAN_ID)
+        mets = self.pull_met[np.where(is_tracker, 0, rows)]
+        if len(self.trackers):
+            trk = rows[is_tracker]
+            ids[is_tracker] = self.tracker_ids[trk]
+            mets[is_tracker] = self.pull_met[self.tracker_after[trk]]
+        index = np.where(is_tracker, len(self.pulls) + rows, rows)
+        return ids.tolist(), [encoded[i] for i in index.tolist()], mets.tolist()
 
     def bus_messages(self) -> list[tuple[float, int, Message]]:
         """(MET, CAN id, message object) in bus order: the slow, readable view for tests and tools."""

@@ -24,6 +24,7 @@ from can.interfaces.udp_multicast.utils import unpack_message
 
 from .framing import Frame, Framing, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
+from .udp_filter import attach_id_filter
 
 READ_BLOCK = 65536          # socket:// reports in_waiting as 0/1: always ask for a large block
 DEFAULT_BAUDRATE = 115_200  # ignored by ptys and sockets; real ports take HIL_SERIAL_BAUD
@@ -238,11 +239,13 @@ class _TokenBucket:
 class _UdpDrain:
     """A udp_multicast bus drained in bulk: its socket read without blocking (MSG_DONTWAIT) until
     empty, each datagram decoded by python-can's own udp_multicast codec (unpack_message). Half
-    the cost of a bus.recv() per frame, which selects and checks every Message on its own."""
+    the cost of a bus.recv() per frame, which selects and checks every Message on its own. With
+    receive_ids, a kernel filter (icd.udp_filter) drops the other ids (the process's own frames)."""
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: can.BusABC, receive_ids: Collection[int] | None) -> None:
         self.sock = socket.socket(fileno=os.dup(bus.fileno()))    # the same socket, our own handle
         self.fd = bus.protocol == can.CanProtocol.CAN_FD
+        self.kernel_filter = bool(receive_ids) and attach_id_filter(self.sock, receive_ids)
 
     def wait(self, timeout: float) -> bool:
         return bool(select.select([self.sock], [], [], max(timeout, 0.0))[0])
@@ -289,7 +292,7 @@ class CanTransport(Transport):
             max_rate = UDP_MULTICAST_MAX_RATE
         self._pace = _TokenBucket(max_rate, burst) if max_rate else None
         self.capacity = capacity                 # frames the receive buffer holds (None: not udp_multicast)
-        self._drain_udp = _UdpDrain(bus) if capacity is not None else None
+        self._drain_udp = _UdpDrain(bus, self.receive_ids) if capacity is not None else None
         self._ids: list[int] = []
         self._datas: list[bytes] = []
 

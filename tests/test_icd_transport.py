@@ -275,3 +275,31 @@ def test_can_pacing_keeps_receiving(monkeypatch):
     finally:
         paced.close()
         other.close()
+
+
+def test_kernel_id_filter_keeps_only_the_given_ids_of_python_can_datagrams():
+    """icd.udp_filter on a loopback UDP socket: datagrams as python-can's udp_multicast packs them;
+    only the kept ids arrive, and a datagram of another layout is let through."""
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message, unpack_message
+    from icd.udp_filter import attach_id_filter
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert attach_id_filter(rx, {0x200, 0x210, 0x7F1})
+        for can_id in (0x100, 0x200, 0x110, 0x210, 0x7F0, 0x7F1):
+            tx.sendto(pack_message(can.Message(arbitration_id=can_id, data=bytes(8), is_extended_id=False)),
+                      rx.getsockname())
+        tx.sendto(b"not msgpack at all, long enough to reach the id offset....", rx.getsockname())
+        rx.settimeout(0.5)
+        got = [rx.recv(4096) for _ in range(4)]
+        assert [unpack_message(d).arbitration_id for d in got[:3]] == [0x200, 0x210, 0x7F1]
+        assert got[3].startswith(b"not msgpack")
+        rx.settimeout(0.1)
+        with pytest.raises(socket.timeout):
+            rx.recv(4096)
+    finally:
+        rx.close()
+        tx.close()

@@ -83,7 +83,8 @@ class DriftModel:
 
     @property
     def drift_period(self) -> float:
-        return float(np.mean(self.periods[-PERIODS_TRENDED:])) if self.periods else math.nan
+        latest = self.periods[-PERIODS_TRENDED:]
+        return sum(latest) / len(latest) if latest else math.nan    # left to right, as np.mean of 3
 
     @property
     def drift_rate(self) -> float:

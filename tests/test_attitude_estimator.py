@@ -348,7 +348,7 @@ def test_gyro_propagation_adds_no_walk_at_second_boundaries():
 
     def known_bias(i, est):
         if i == 2:
-            est.filter.bias[:] = 0.0
+            est.filter.bias = (0.0, 0.0, 0.0)
 
     def trackers_first_second_only(i, samples, trackers):
         return samples, trackers if i < 2 else []

@@ -20,7 +20,6 @@ the filter state, which itself stays at the last IMU sample (see _published).
 """
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
@@ -94,6 +93,8 @@ class AttitudeEstimator:
         self._check_gyro_set(tl)
         nu, chi2, used, accepted, rejected, reset = NAN3, np.nan, False, 0, 0, False
         epochs, informative, r_rows = valid.epoch.tolist(), valid.informative.tolist(), valid.r.reshape(-1, 9).tolist()
+        r4 = np.zeros((len(valid), 4, 4))
+        r4[:, :3, :3] = valid.r
         for i, q in enumerate(valid.q.tolist()):
             if self.filter is None and not informative[i]:
                 rejected += 1                    # cannot initialise the filter: wait for the next
@@ -101,7 +102,7 @@ class AttitudeEstimator:
             if self.filter is None:
                 self._start(tuple(q), epochs[i])
             self._propagate(tl, epochs[i])
-            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), valid.r[i], r_rows[i], informative[i])
+            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), r4[i], r_rows[i], informative[i])
             accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
         if self.filter is not None:      # commit only up to the last sample: see _published
             self._propagate(tl, min(end, tl.end[-1]))
@@ -109,7 +110,7 @@ class AttitudeEstimator:
         return self._publish(second, end, tl, status, np.asarray(nu), chi2, accepted, rejected, reset)
 
     def _start(self, q: quat.Quat, epoch: float) -> None:
-        self.filter = Mekf(q, np.zeros(3), self._p0(), epoch, self.noise)
+        self.filter = Mekf(q, (0.0, 0.0, 0.0), self._p0(), epoch, self.noise)
         self._force = True
 
     def _p0(self) -> np.ndarray:
@@ -140,10 +141,10 @@ class AttitudeEstimator:
             f.propagate(*tl.slice(f.met, t))
             f.met = t
 
-    def _measure(self, epoch: float, q: quat.Quat, r: np.ndarray, r_row: list[float],
+    def _measure(self, epoch: float, q: quat.Quat, r4: np.ndarray, r_row: list[float],
                  informative: bool) -> tuple[bool, tuple, float, bool]:
-        """Reset check, gate and update; (used, innovation, chi-square, reset). r: the measurement
-        covariance, r_row: the same row-major."""
+        """Reset check, gate and update; (used, innovation, chi-square, reset). The measurement
+        covariance as Mekf.update and Mekf.innovation take it (4 x 4 padded, 9 floats)."""
         f = self.filter
         reset = self._reset_due(epoch)
         if reset:
@@ -152,7 +153,7 @@ class AttitudeEstimator:
         if not informative and (self._force or not self._converged()):
             return False, inn.nu, inn.chi2, reset    # refused: a zero variance must not be forced in
         if self._force or inn.chi2 <= self.p.chi2_threshold:
-            f.update(inn, r)
+            f.update(inn, r4)
             self._force, self._last_accepted = False, epoch
             return True, inn.nu, inn.chi2, reset
         return False, inn.nu, inn.chi2, reset
@@ -175,7 +176,7 @@ class AttitudeEstimator:
         itself stays at the last sample: committing the extrapolation would lock one interval's
         gyro quantisation and noise, scaled up, into the attitude every second (a random walk
         several times the gyro's own ARW), since the next second starts from the frame boundary."""
-        copy = replace(self.filter, bias=self.filter.bias.copy(), P=self.filter.P.copy())
+        copy = self.filter.copy()
         self._propagate(tl, end, copy)
         return copy
 
@@ -188,13 +189,13 @@ class AttitudeEstimator:
     # --- output --------------------------------------------------------------------------------
     def _publish(self, second, end, tl, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
         f = self._published(tl, end) if tl is not None and self.filter is not None else self.filter
-        bias = f.bias if f is not None else NAN3
+        bias = np.array(f.bias) if f is not None else NAN3
         cov = np.diag(f.P).copy() if f is not None else np.full(6, np.nan)
         if self.coast is not None:
             q, rate = self.coast.q, self.coast.rate
             cov[:3] = self.coast.att_var
         elif f is not None:                      # the published copy, at the end of the frame
-            q, rate = f.q, tl.last_rate - f.bias
+            q, rate = f.q, np.array(tl.last_rate) - bias
         else:
             q, rate = None, NAN3
         q = canonical(np.array(q)) if q is not None else np.full(4, np.nan)

@@ -11,7 +11,7 @@ prefix sums once; any slice between two filter epochs is then a few of these, wh
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,8 +23,7 @@ def cross(a: Vec, b: Vec) -> Vec:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@dataclass(frozen=True, slots=True)
-class Increments:
+class Increments(NamedTuple):                    # a tuple: built a dozen times a second
     s: Vec          # sum of the increments, rad
     t: float        # sum of their durations, s
     c: Vec = ZERO   # coning sum
@@ -69,8 +68,8 @@ class Prefix:
 
     def range(self, p: int, q: int) -> Increments:
         """Elements p..q-1: their own sums, relative to what came before p."""
-        ax, ay, az, tp, cx, cy, cz, ux, uy, uz = self.sums[p].tolist()
-        bx, by, bz, tq, dx, dy, dz, vx, vy, vz = self.sums[q].tolist()
+        ax, ay, az, tp, cx, cy, cz, ux, uy, uz = self.sums[p].tolist()   # two rows: cheaper than
+        bx, by, bz, tq, dx, dy, dz, vx, vy, vz = self.sums[q].tolist()   # all of them as lists
         s = (bx - ax, by - ay, bz - az)
         t = tq - tp
         k = cross((ax, ay, az), s)

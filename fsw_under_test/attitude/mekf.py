@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,8 +23,8 @@ from fsw_under_test.attitude.increments import Increments
 
 DEG_H = np.pi / 180.0 / 3600.0   # deg/h -> rad/s
 EYE6 = np.eye(6)
-ATTITUDE_COLUMNS, BIAS_COLUMNS = EYE6[:, :3].copy(), EYE6[:, 3:].copy()
 PHI_BIAS_ROWS = EYE6[3:].copy()                # Phi's lower rows: [0, I]
+GAIN_TO_KH = np.vstack([np.eye(3, 6), np.zeros(6)])   # [K, x] (6 x 4) -> K H = [K, 0] (6 x 6)
 
 
 @lru_cache(maxsize=64)
@@ -62,11 +63,10 @@ class GyroNoise:
         return q if self.factor == 1.0 else self.factor * q
 
 
-@dataclass(frozen=True, slots=True)
-class Innovation:
+class Innovation(NamedTuple):
     nu: quat.Vec                  # residual rotation vector, body, rad
     chi2: float                   # nu^T S^-1 nu, S = H P H^T + R its covariance
-    s_inv_and_y: list             # rows of [S^-1, S^-1 nu] (3 x 4), for the gain
+    s_inv_and_y: list             # rows of [S^-1, S^-1 nu] (3 x 4): P H^T times it is [K, x = K nu]
 
 
 def inverse3(m: list[float]) -> tuple[tuple[float, ...], ...]:
@@ -89,17 +89,20 @@ def _symmetrised(p: np.ndarray) -> np.ndarray:
 @dataclass
 class Mekf:
     q: quat.Quat         # unit q_BI
-    bias: np.ndarray     # (3,) rad/s, body axes
+    bias: quat.Vec       # rad/s, body axes
     P: np.ndarray        # (6, 6)
     met: float           # epoch of the state
     noise: GyroNoise
+
+    def copy(self) -> "Mekf":
+        return Mekf(self.q, self.bias, self.P.copy(), self.met, self.noise)
 
     def propagate(self, inc: Increments, shape: np.ndarray) -> None:
         """Advance by a run of measured body increments (their sums); shape = body noise shape."""
         dt = inc.t
         if dt <= 0.0:
             return
-        phi = inc.rotvec(self.bias.tolist())
+        phi = inc.rotvec(self.bias)
         dq = quat.from_rotvec(phi)
         self.q = quat.mul(self.q, dq)
         r = quat.matrix(dq)                  # Phi = [[R^T, -dt (I - [phi x] / 2)], [0, I]]
@@ -114,7 +117,7 @@ class Mekf:
 
     def innovation(self, q_meas: quat.Quat, r: tuple[float, ...]) -> Innovation:
         """Residual of a measurement q_meas with covariance r (row-major 9 floats)."""
-        nu = quat.as_rotvec(quat.mul(quat.conj(self.q), q_meas))
+        nu = quat.as_rotvec(quat.relative(self.q, q_meas))
         p = self.P.tolist()
         s_inv = inverse3([p[0][0] + r[0], p[0][1] + r[1], p[0][2] + r[2], p[1][0] + r[3], p[1][1] + r[4],
                           p[1][2] + r[5], p[2][0] + r[6], p[2][1] + r[7], p[2][2] + r[8]])
@@ -122,12 +125,14 @@ class Mekf:
         return Innovation(nu, nu[0] * y[0] + nu[1] * y[1] + nu[2] * y[2],
                           [[*row, yi] for row, yi in zip(s_inv, y)])
 
-    def update(self, inn: Innovation, r: np.ndarray) -> None:
-        gain = np.dot(self.P[:, :3], inn.s_inv_and_y)       # [K, x]: K = P H^T S^-1, x = K nu
-        k, x = gain[:, :3], gain[:, 3].tolist()
+    def update(self, inn: Innovation, r4: np.ndarray) -> None:
+        """Apply an innovation; r4: the measurement covariance in the top-left of a 4 x 4 zero
+        matrix (so K R K^T is one product of the gain [K, x])."""
+        gain = np.dot(self.P[:, :3], inn.s_inv_and_y)
+        x = [row[3] for row in gain.tolist()]
         self.q = quat.mul(self.q, quat.from_rotvec((x[0], x[1], x[2])))
-        self.bias = self.bias + x[3:]
-        ikh = np.concatenate([ATTITUDE_COLUMNS - k, BIAS_COLUMNS], axis=1)   # I - K H
+        self.bias = (self.bias[0] + x[3], self.bias[1] + x[4], self.bias[2] + x[5])
+        ikh = EYE6 - np.dot(gain, GAIN_TO_KH)                  # I - K H
         p = np.dot(np.dot(ikh, self.P), ikh.T)
-        p += np.dot(np.dot(k, r), k.T)
+        p += np.dot(np.dot(gain, r4), gain.T)
         self.P = _symmetrised(p)

@@ -29,8 +29,16 @@ def mul(p: Quat, q: Quat) -> Quat:
     return (x / n, y / n, z / n, w / n)
 
 
-def conj(q: Quat) -> Quat:
-    return (-q[0], -q[1], -q[2], q[3])
+def relative(p: Quat, q: Quat) -> Quat:
+    """conj(p) * q, normalised: q seen from p (mul(conj(p), q) in one step)."""
+    px, py, pz, pw = -p[0], -p[1], -p[2], p[3]
+    qx, qy, qz, qw = q
+    x = pw * qx + qw * px + (py * qz - pz * qy)
+    y = pw * qy + qw * py + (pz * qx - px * qz)
+    z = pw * qz + qw * pz + (px * qy - py * qx)
+    w = pw * qw - px * qx - py * qy - pz * qz
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return (x / n, y / n, z / n, w / n)
 
 
 def from_rotvec(v: Vec) -> Quat:

@@ -83,10 +83,11 @@ class Timeline:
         dt = e - s
         self.cal, self.n = iv.cal, len(s)
         self.start, self.end = s.tolist(), e.tolist()
-        self._inc, self._dt, self._masks = inc, dt, mask
+        self._inc, self._masks = inc.tolist(), mask     # lists: a slice reads a few rows in Python
         self.prefix = Prefix(inc, dt)
         self._keys = mask @ np.array([8, 4, 2, 1])              # np.unique's row order of the masks
-        self.single_shape = noise_shape(mask[0], iv.cal) if self.n and (self._keys == self._keys[0]).all() else None
+        one_set = self.n and (mask.all() or (self._keys == self._keys[0]).all())
+        self.single_shape = noise_shape(mask[0], iv.cal) if one_set else None
         if self.n:
             self.first_rate = (inc[0] / dt[0]).tolist()
             self.last_rate = (inc[-1] / dt[-1]).tolist()
@@ -122,13 +123,13 @@ class Timeline:
         """The usual slice, p < q, no extrapolation: interval p from t0 on, p+1..q-1 whole, q up to
         t1; the same sums as joining the three runs with Increments.then."""
         s_p, e_p, s_q, e_q = self.start[p], self.end[p], self.start[q], self.end[q]
-        ax, ay, az = self._inc[p].tolist()
+        ax, ay, az = self._inc[p]
         if t0 > s_p:
             f = (e_p - t0) / (e_p - s_p)
             ax, ay, az, tau = ax * f, ay * f, az * f, e_p - t0
         else:
             tau = e_p - s_p
-        bx, by, bz = self._inc[q].tolist()
+        bx, by, bz = self._inc[q]
         if t1 < e_q:
             f = (t1 - s_q) / (e_q - s_q)
             bx, by, bz, sigma = bx * f, by * f, bz * f, t1 - s_q
@@ -149,7 +150,7 @@ class Timeline:
     def _piece(self, i: int, t0: float, t1: float) -> Increments:
         s, e = self.start[i], self.end[i]
         lo, hi = max(s, t0), min(e, t1)
-        x, y, z = self._inc[i].tolist()
+        x, y, z = self._inc[i]
         if lo == s and hi == e:
             return Increments((x, y, z), e - s)
         frac = (hi - lo) / (e - s)

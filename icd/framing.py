@@ -238,20 +238,25 @@ class ClassicCanDecoder(Decoder):
         super().__init__()
         self._transfers: dict[int, _Transfer] = {}
         self._orphans: dict[int, int] = {}       # per id: counter of a transfer seen without its start
+        self._segments = {can_id: can_segments(size) for can_id, size in self._sizes.items()}
 
     def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
-        out = []
+        out, transfers, segments = [], self._transfers, self._segments
         for k, (can_id, data) in enumerate(zip(can_ids, datas)):
-            size = self._sizes.get(can_id)
-            if size is None or len(data) != 8:
+            n = segments.get(can_id)
+            if n is None or len(data) != 8:
                 self.corrupted += 1
                 continue
-            transfer = self._step(can_id, data[0] >> 4, data[0] & 0x0F)
-            if transfer is None:
-                continue
+            head = data[0]
+            transfer = transfers.get(can_id)
+            if not (transfer is not None and transfer.counter == head >> 4 and transfer.state == "open"
+                    and transfer.next_index == head & 0x0F):           # not the next segment in order
+                transfer = self._step(can_id, head >> 4, head & 0x0F)
+                if transfer is None:
+                    continue
             transfer.data += data[1:]
             transfer.next_index += 1
-            if transfer.next_index < can_segments(size):
+            if transfer.next_index < n:
                 continue
             transfer.state = "done"
             message = self._checked(can_id, bytes(transfer.data))

@@ -236,16 +236,24 @@ class _TokenBucket:
         return max(0.0, -self.tokens / self.rate)
 
 
-class _UdpDrain:
-    """A udp_multicast bus drained in bulk: its socket read without blocking (MSG_DONTWAIT) until
-    empty, each datagram decoded by python-can's own udp_multicast codec (unpack_message). Half
-    the cost of a bus.recv() per frame, which selects and checks every Message on its own. With
-    receive_ids, a kernel filter (icd.udp_filter) drops the other ids (the process's own frames)."""
+class _UdpBulk:
+    """A udp_multicast bus in bulk. Drained: its socket read without blocking (MSG_DONTWAIT) until
+    empty, each datagram decoded by python-can's own udp_multicast codec (unpack_message): half the
+    cost of a bus.recv() per frame, which selects and checks every Message on its own. With
+    receive_ids, a kernel filter (icd.udp_filter) drops the other ids (the process's own frames).
+    Sent: one Message object refilled per frame (this bus packs it inside send)."""
 
     def __init__(self, bus: can.BusABC, receive_ids: Collection[int] | None) -> None:
+        self.bus = bus
         self.sock = socket.socket(fileno=os.dup(bus.fileno()))    # the same socket, our own handle
         self.fd = bus.protocol == can.CanProtocol.CAN_FD
         self.kernel_filter = bool(receive_ids) and attach_id_filter(self.sock, receive_ids)
+        self._out = can.Message(is_extended_id=False, check=False)
+
+    def send(self, can_id: int, data: bytes, is_fd: bool) -> None:
+        m = self._out
+        m.arbitration_id, m.data, m.dlc, m.is_fd, m.bitrate_switch = can_id, data, len(data), is_fd, is_fd
+        self.bus.send(m)
 
     def wait(self, timeout: float) -> bool:
         return bool(select.select([self.sock], [], [], max(timeout, 0.0))[0])
@@ -292,7 +300,7 @@ class CanTransport(Transport):
             max_rate = UDP_MULTICAST_MAX_RATE
         self._pace = _TokenBucket(max_rate, burst) if max_rate else None
         self.capacity = capacity                 # frames the receive buffer holds (None: not udp_multicast)
-        self._drain_udp = _UdpDrain(bus, self.receive_ids) if capacity is not None else None
+        self._udp = _UdpBulk(bus, self.receive_ids) if capacity is not None else None
         self._ids: list[int] = []
         self._datas: list[bytes] = []
 
@@ -301,12 +309,16 @@ class CanTransport(Transport):
         return self.bus.protocol == can.CanProtocol.CAN_FD
 
     def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None:
-        send, message = self.bus.send, can.Message
+        if self._udp is not None:
+            send = self._udp.send
+        else:
+            def send(can_id: int, data: bytes, fd: bool) -> None:
+                self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd,
+                                          bitrate_switch=fd, check=False))
         for can_id, data in zip(can_ids, datas):
             if self._pace is not None:
                 self._receive_for(self._pace.take())
-            send(message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=is_fd,
-                         bitrate_switch=is_fd, check=False))
+            send(can_id, data, is_fd)
 
     def _receive_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -325,8 +337,8 @@ class CanTransport(Transport):
 
     def _receive(self, timeout: float) -> None:
         """Wait up to timeout for a frame, then take everything queued, filtered."""
-        if self._drain_udp is not None:
-            messages = self._drain_udp.read() if self._drain_udp.wait(timeout) else []
+        if self._udp is not None:
+            messages = self._udp.read() if self._udp.wait(timeout) else []
         else:
             messages, msg = [], self.bus.recv(timeout)
             while msg is not None:
@@ -339,8 +351,8 @@ class CanTransport(Transport):
                 self._datas.append(bytes(msg.data))
 
     def close(self) -> None:
-        if self._drain_udp is not None:
-            self._drain_udp.close()
+        if self._udp is not None:
+            self._udp.close()
         self.bus.shutdown()
 
 

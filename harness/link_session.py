@@ -238,7 +238,9 @@ class LinkSession:
         ids, datas = self.link.endpoint.transport.recv_many(timeout)
         if datas:
             self._receive(ids, datas)
-        elif self.fsw is not None and self.fsw.poll() is not None:
+        else:
+            self.recorder.tick()
+        if not datas and self.fsw is not None and self.fsw.poll() is not None:
             self._pump_tail()
             raise self._crash()
 

@@ -32,7 +32,7 @@ from harness.recording.reader import Event
 from harness.recording.records import Frames, SecondRecord
 
 LIBRARY = "messenger-hil recorder"
-FLUSH_WALL_S = 1.0
+FLUSH_WALL_S = 0.7      # plus a batch's BATCH_WALL_S: a crash loses under a second of wall time
 CHUNK_BYTES = 4 << 20
 BATCH_FRAMES = 32
 BATCH_WALL_S = 0.25
@@ -131,9 +131,16 @@ class RunRecorder:
             self._write_batch()
             self._batch_started = time.monotonic()
         self._batch.append(record)
-        if len(self._batch) >= BATCH_FRAMES or time.monotonic() - self._batch_started >= BATCH_WALL_S:
+        if len(self._batch) >= BATCH_FRAMES:
             self._write_batch()
-            self._maybe_flush()
+        self.tick()
+
+    def tick(self) -> None:
+        """Write the batch and close the chunk when they are due (the run loop calls this while it
+        waits too, so a stalled FSW does not hold back what has been recorded)."""
+        if self._batch and time.monotonic() - self._batch_started >= BATCH_WALL_S:
+            self._write_batch()
+        self._maybe_flush()
 
     def _write_batch(self) -> None:
         if not self._batch:
@@ -217,7 +224,8 @@ class RunRecorder:
 
     # --- chunks and end ------------------------------------------------------------------------
     def _maybe_flush(self) -> None:
-        if self._pending_bytes >= CHUNK_BYTES or time.monotonic() - self._last_flush >= FLUSH_WALL_S:
+        if self._pending_bytes >= CHUNK_BYTES or (self._pending_bytes and
+                                                   time.monotonic() - self._last_flush >= FLUSH_WALL_S):
             self.flush()
 
     def flush(self) -> None:

@@ -83,6 +83,8 @@ class Build47Estimator(AttitudeEstimator):
         t0 = f.met
         super()._propagate(tl, t, f)
         start, end, cov = self._bridged
+        if not len(start):
+            return
         overlap = np.minimum(end, t) - np.maximum(start, t0)
         if np.any(overlap > 0):
             dt, c = overlap[overlap > 0], cov[overlap > 0]

@@ -23,7 +23,7 @@ from fsw_under_test.attitude.increments import Increments
 
 DEG_H = np.pi / 180.0 / 3600.0   # deg/h -> rad/s
 EYE6 = np.eye(6)
-PHI_BIAS_ROWS = EYE6[3:].copy()                # Phi's lower rows: [0, I]
+_PHI = np.eye(6)          # scratch for Phi: each step rewrites its upper rows, the lower stay [0, I]
 GAIN_TO_KH = np.vstack([np.eye(3, 6), np.zeros(6)])   # [K, x] (6 x 4) -> K H = [K, 0] (6 x 6)
 
 
@@ -66,7 +66,7 @@ class GyroNoise:
 class Innovation(NamedTuple):
     nu: quat.Vec                  # residual rotation vector, body, rad
     chi2: float                   # nu^T S^-1 nu, S = H P H^T + R its covariance
-    s_inv_and_y: list             # rows of [S^-1, S^-1 nu] (3 x 4): P H^T times it is [K, x = K nu]
+    s_inv_and_y: list             # [S^-1, S^-1 nu] (3 x 4), row-major: P H^T times it is [K, x = K nu]
 
 
 def inverse3(m: list[float]) -> tuple[tuple[float, ...], ...]:
@@ -80,10 +80,10 @@ def inverse3(m: list[float]) -> tuple[tuple[float, ...], ...]:
 
 
 def _symmetrised(p: np.ndarray) -> np.ndarray:
-    """(p + p^T) / 2, in place (p is a fresh product; numpy buffers the overlapping transpose)."""
-    p += p.T
-    p *= 0.5
-    return p
+    """(p + p^T) / 2 (as 0.5 * (p + p.T), with one temporary fewer)."""
+    s = p + p.T
+    s *= 0.5
+    return s
 
 
 @dataclass
@@ -107,9 +107,10 @@ class Mekf:
         self.q = quat.mul(self.q, dq)
         r = quat.matrix(dq)                  # Phi = [[R^T, -dt (I - [phi x] / 2)], [0, I]]
         hx, hy, hz = 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]
-        phi_mat = np.concatenate([((r[0], r[3], r[6], -dt, -dt * hz, -dt * -hy),
-                                   (r[1], r[4], r[7], -dt * -hz, -dt, -dt * hx),
-                                   (r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt)), PHI_BIAS_ROWS])
+        phi_mat = _PHI
+        phi_mat.flat[:18] = (r[0], r[3], r[6], -dt, -dt * hz, -dt * -hy,
+                             r[1], r[4], r[7], -dt * -hz, -dt, -dt * hx,
+                             r[2], r[5], r[8], -dt * hy, -dt * -hx, -dt)
         p = np.dot(np.dot(phi_mat, self.P), phi_mat.T)
         p += self.noise.discrete(dt, shape)
         self.P = _symmetrised(p)
@@ -123,12 +124,12 @@ class Mekf:
                           p[1][2] + r[5], p[2][0] + r[6], p[2][1] + r[7], p[2][2] + r[8]])
         y = [row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2] for row in s_inv]
         return Innovation(nu, nu[0] * y[0] + nu[1] * y[1] + nu[2] * y[2],
-                          [[*row, yi] for row, yi in zip(s_inv, y)])
+                          [*s_inv[0], y[0], *s_inv[1], y[1], *s_inv[2], y[2]])
 
     def update(self, inn: Innovation, r4: np.ndarray) -> None:
         """Apply an innovation; r4: the measurement covariance in the top-left of a 4 x 4 zero
         matrix (so K R K^T is one product of the gain [K, x])."""
-        gain = np.dot(self.P[:, :3], inn.s_inv_and_y)
+        gain = np.dot(self.P[:, :3], np.array(inn.s_inv_and_y).reshape(3, 4))
         x = [row[3] for row in gain.tolist()]
         self.q = quat.mul(self.q, quat.from_rotvec((x[0], x[1], x[2])))
         self.bias = (self.bias[0] + x[3], self.bias[1] + x[4], self.bias[2] + x[5])

@@ -62,14 +62,13 @@ class Intervals:
 def build_intervals(samples: ImuSamples, cal: GyroCalibration) -> Intervals:
     """Intervals between consecutive samples (time order, zero-length steps dropped)."""
     t, ang, val = samples.met, samples.gyro_angle, samples.gyro_valid
-    step = np.diff(t)
-    if np.any(step <= 0):                        # out of order or repeated: sort, keep the first of equals
+    if (t[1:] <= t[:-1]).any():                  # out of order or repeated: sort, keep the first of equals
         order = np.argsort(t, kind="stable")
         t, ang, val = t[order], ang[order], val[order]
         keep = np.concatenate([[True], np.diff(t) > 0])
         t, ang, val = t[keep], ang[keep], val[keep]
     both = val[1:] & val[:-1]
-    return Intervals(t[:-1], t[1:], body_increments(np.diff(ang, axis=0), both, cal)
+    return Intervals(t[:-1], t[1:], body_increments(ang[1:] - ang[:-1], both, cal)
                      if len(t) > 1 else np.zeros((0, 3)), both, cal)
 
 

@@ -19,6 +19,7 @@ from icd.messages import (ACCEL_LSB_M_S, GYRO_LSB_RAD, IMU_COUNTS_PER_MESSAGE, I
 MINOR_FRAME_S = 0.01              # one pull per minor frame
 END_OF_SECOND_MARGIN_S = 0.005    # the second's last pull is at MET n + 1.00 (+ jitter)
 BITS = 1 << np.arange(8)          # status bits 0-3 gyro A-D valid, 4-7 accelerometer A-D valid
+LSB = np.array([GYRO_LSB_RAD] * 4 + [ACCEL_LSB_M_S] * 4)    # of the eight counters
 
 
 def _counters_view() -> np.dtype:
@@ -95,10 +96,10 @@ class ImuUnwrapper:
 
     @staticmethod
     def _observations(pulls, met, new, n_skipped, tag, count, counts) -> Observations:
-        status = pulls["imu"]["status"][:, None] & BITS
-        return Observations(pulls["pull_seq"].astype(np.int64), met, new, n_skipped, tag,
-                            count / IMU_COUNTS_PER_S, counts[:, :4] * GYRO_LSB_RAD, counts[:, 4:] * ACCEL_LSB_M_S,
-                            status[:, :4] != 0, status[:, 4:] != 0)
+        valid = (pulls["imu"]["status"][:, None] & BITS) != 0
+        scaled = counts * LSB
+        return Observations(pulls["pull_seq"].astype(np.int64), met, new, n_skipped, tag, count / IMU_COUNTS_PER_S,
+                            scaled[:, :4], scaled[:, 4:], valid[:, :4], valid[:, 4:])
 
     def _advance(self, rows: np.ndarray, step: np.ndarray, raw: np.ndarray) -> np.ndarray:
         """Counters of every pull (n, 8): new messages advance by their unwrapped increments."""

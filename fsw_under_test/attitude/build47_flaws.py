@@ -43,8 +43,11 @@ class Build47Estimator(AttitudeEstimator):
         self._bridged = (np.zeros(0), np.zeros(0), np.zeros((0, 3, 3)))
         if not len(iv.start):
             return iv
-        rejected_at = samples.met[samples.rejected]
-        bad = np.flatnonzero(~iv.good | np.isin(iv.start, rejected_at) | np.isin(iv.end, rejected_at))
+        bad = ~iv.good
+        if samples.rejected.any():
+            rejected_at = samples.met[samples.rejected]
+            bad |= np.isin(iv.start, rejected_at) | np.isin(iv.end, rejected_at)
+        bad = np.flatnonzero(bad)
         if not len(bad):
             return iv
         rate, cov = self.tracker_rates_at(self._history.then(valid), iv.start[bad])

@@ -18,7 +18,7 @@ class Moments:
 
     def add(self, x: np.ndarray) -> None:
         x = np.asarray(x, float)
-        x = x.reshape(len(x), -1) if x.ndim > 1 else x.reshape(-1, 1)
+        x = x[:, None] if x.ndim == 1 else x
         if len(x):
             self.n += len(x)
             self.sum_sq += np.sum(x * x, axis=0)

@@ -178,8 +178,9 @@ def test_report_embeds_attitude_figures_and_saves_the_series(tmp_path):
 
 
 def test_seconds_without_a_bias_estimate_are_left_out(tmp_path):
-    """Tracker-only seconds publish no bias (NaN): they add no sample, the others are still scored."""
+    """Tracker-only seconds publish no bias (NaN): they add no sample, the others are still scored,
+    also when a whole scoring batch (32 s) has none."""
     bias = np.zeros((40, 3))
-    bias[10:20] = np.nan                          # as in a gyro dropout
+    bias[:35] = np.nan                            # as in a gyro dropout
     m = _metrics(tmp_path, AttitudeRun(seconds=40, bias_error=bias + 0.001))
-    assert m["bias_samples"] == 30 and m["bias_error_max_deg_h"] == pytest.approx(0.001, abs=1e-9)
+    assert m["bias_samples"] == 5 and m["bias_error_max_deg_h"] == pytest.approx(0.001, abs=1e-9)

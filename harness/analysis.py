@@ -12,7 +12,7 @@ from harness.recording.batch import RecordBatch, batches
 from harness.report import SERIES_FILE, FigureData, RecordingInfo, SeriesWriter, write_reports
 from harness.scoring import Scorer, ScoringSetup, Summary
 
-BATCH_FRAMES = 32
+BATCH_FRAMES = 128
 
 
 def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:

@@ -19,7 +19,7 @@ from harness.dispersions import disperse
 from harness.profile import Profile
 from harness.scenario_chunk import ChunkGenerator
 
-CHUNK_S = 20
+CHUNK_S = 60
 
 
 @dataclass

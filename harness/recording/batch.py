@@ -17,9 +17,18 @@ from icd.messages import FswSample, ImuPull, Message, TrackerMessage
 
 
 def _cat(parts: list[np.ndarray], dtype=None, width: int | None = None) -> np.ndarray:
-    if parts:
-        return np.concatenate(parts)
-    return np.zeros((0, width) if width else 0, dtype)
+    if not parts:
+        return np.zeros((0, width) if width else 0, dtype)
+    if parts[0].dtype.names is not None and all(p.dtype == parts[0].dtype for p in parts):
+        return cat_records(parts)
+    return np.concatenate(parts)
+
+
+def cat_records(parts: list[np.ndarray]) -> np.ndarray:
+    """np.concatenate of 1-D structured arrays of one dtype, as bytes: numpy promotes structured
+    dtypes field by field in Python on every call (~20x slower for a batch of records)."""
+    dtype = parts[0].dtype
+    return np.concatenate([np.ascontiguousarray(p).view(np.uint8) for p in parts]).view(dtype)
 
 
 class RecordBatch:

@@ -98,9 +98,12 @@ def _field(name: str, spec, units: dict, docs: dict) -> dict:
 
 
 def padded_bytes(data: Sequence[bytes]) -> np.ndarray:
-    """(rows, width) uint8: each bytes object zero padded to the longest."""
-    width = max(map(len, data), default=0)
-    return np.frombuffer(b"".join(d.ljust(width, b"\0") for d in data), np.uint8).reshape(len(data), width)
+    """(rows, width) uint8: each bytes object zero padded to the longest (one join, one scatter)."""
+    lengths = np.fromiter(map(len, data), np.int64, len(data))
+    width = int(lengths.max()) if len(data) else 0
+    out = np.zeros((len(data), width), np.uint8)
+    out[np.arange(width) < lengths[:, None]] = np.frombuffer(b"".join(data), np.uint8)
+    return out
 
 
 def frame_bytes(padded: list[bytes], lengths: np.ndarray) -> list[bytes]:

@@ -69,12 +69,16 @@ def _b64(value: bytes) -> str:
     return base64.b64encode(value).decode()
 
 
-def _slot(code: str) -> tuple[str, object]:
+class _Raw(str):
+    """A preformatted JSON number: %r of it gives its text unquoted."""
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def _slot(code: str) -> str:
     if code.endswith("s"):
-        return '"%s"', _b64
-    if code in "fd":
-        return "%s", num
-    return "%d", int
+        return '"%s"'
+    return "%r" if code in "fd" else "%d"
 
 
 class MessageEncoder:
@@ -83,25 +87,37 @@ class MessageEncoder:
 
     def __init__(self, cls: type[Message]):
         self.cls = cls
-        parts, self._fields = [], []
+        parts, self._fields, self._floats, self._bytes, at = [], [], [], [], 0
         for f in cls.LAYOUT:
             if f.code == "x":
                 continue
-            slot, conv = _slot(f.code)
+            slot = _slot(f.code)
             many = f.count > 1 and not f.code.endswith("s")
             parts.append(f'"{f.name}":' + ("[" + ",".join([slot] * f.count) + "]" if many else slot))
-            self._fields.append((f.name, conv, many, f.code))
+            self._fields.append((f.name, many, f.code))
+            width = f.count if many else 1
+            if f.code in "fd":
+                self._floats += range(at, at + width)
+            elif f.code.endswith("s"):
+                self._bytes.append(at)
+            at += width
         self.template = "{" + ",".join(parts)
 
     def encode(self, message: Message) -> bytes:
-        values = []
-        for name, conv, many, _ in self._fields:
-            value = getattr(message, name)
+        flat = []
+        for name, many, _ in self._fields:
             if many:
-                values.extend(map(conv, value))
+                flat.extend(getattr(message, name))
             else:
-                values.append(conv(value))
-        row = self.template % tuple(values)
+                flat.append(getattr(message, name))
+        if self._floats:
+            total = sum(map(flat.__getitem__, self._floats))      # finite iff every value is (or overflow)
+            if type(total) is not float or not math.isfinite(total):
+                for i in self._floats:                         # NaN/inf -> null, numpy scalars -> float
+                    flat[i] = _Raw(num(flat[i]))
+        for i in self._bytes:
+            flat[i] = _b64(flat[i])
+        row = self.template % tuple(flat)
         raw_name = getattr(message, "name", None)
         if isinstance(raw_name, bytes):
             row += ',"text":' + json.dumps(raw_name.rstrip(b"\0").decode("ascii", "replace"))
@@ -110,7 +126,7 @@ class MessageEncoder:
     def decode(self, data: bytes) -> Message:
         row = json.loads(data)
         values = []
-        for name, _, many, code in self._fields:
+        for name, many, code in self._fields:
             value = row[name]
             if code.endswith("s"):
                 values.append(base64.b64decode(value))

@@ -171,7 +171,7 @@ class RunRecorder:
         if not len(frames):
             return
         rows = np.zeros(len(frames), FRAMES.dtype)
-        rows["can_id"], rows["length"] = frames.can_id, [len(d) for d in frames.data]
+        rows["can_id"], rows["length"] = frames.can_id, np.fromiter(map(len, frames.data), np.int64, len(frames))
         rows["met"], rows["imu_clock"], rows["wall"], rows["fault"] = (frames.met, frames.imu_clock, frames.wall,
                                                                       frames.fault)
         self._block(topic, FRAMES, first, [len(p) for p in parts], wall, rows, frames.data)

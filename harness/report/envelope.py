@@ -26,20 +26,16 @@ class Envelope:
             return
         y = np.asarray(y, float).reshape(len(x), -1)
         idx = np.clip(((x - self.x0) / self.width).astype(np.int64), 0, self.bins - 1)
+        if np.any(idx[1:] < idx[:-1]):                 # bins in order (time series almost always are)
+            order = np.argsort(idx, kind="stable")
+            idx, y = idx[order], y[order]
         ok = np.isfinite(y)
-        if idx[0] == idx[-1] and np.all(idx == idx[0]):          # the usual case: one bin
-            i = idx[0]
-            self.lo[i] = np.fmin(self.lo[i], np.min(np.where(ok, y, np.inf), axis=0))
-            self.hi[i] = np.fmax(self.hi[i], np.max(np.where(ok, y, -np.inf), axis=0))
-            self.total[i] += np.sum(np.where(ok, y, 0.0), axis=0)
-            self.count[i] += ok.sum(axis=0)
-            return
-        for c in range(y.shape[1]):
-            use = ok[:, c]
-            np.minimum.at(self.lo[:, c], idx[use], y[use, c])
-            np.maximum.at(self.hi[:, c], idx[use], y[use, c])
-            np.add.at(self.total[:, c], idx[use], y[use, c])
-            np.add.at(self.count[:, c], idx[use], 1)
+        starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+        bins = idx[starts]
+        self.lo[bins] = np.fmin(self.lo[bins], np.minimum.reduceat(np.where(ok, y, np.inf), starts, axis=0))
+        self.hi[bins] = np.fmax(self.hi[bins], np.maximum.reduceat(np.where(ok, y, -np.inf), starts, axis=0))
+        self.total[bins] += np.add.reduceat(np.where(ok, y, 0.0), starts, axis=0)
+        self.count[bins] += np.add.reduceat(ok, starts, axis=0, dtype=np.int64)
 
     def series(self, column: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(bin centre x, min, max, mean) of the bins that hold values."""

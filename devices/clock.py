@@ -6,6 +6,7 @@ i.e. the rate dtau/dt = 1 + r + A sin(2 pi (t - t0)/P + phi) integrated in close
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,13 +23,10 @@ class ImuClock:
     wander_period_s: float = 10_800.0
     wander_phase_deg: float = 0.0
 
-    @property
-    def _omega(self) -> float:
-        return 2.0 * np.pi / self.wander_period_s
-
-    @property
-    def _phase(self) -> float:
-        return np.radians(self.wander_phase_deg)
+    def __post_init__(self) -> None:        # constants of the closed form, once (tau is called per frame batch)
+        object.__setattr__(self, "_omega", 2.0 * math.pi / self.wander_period_s)
+        object.__setattr__(self, "_phase", math.radians(self.wander_phase_deg))
+        object.__setattr__(self, "_cos_phase", math.cos(self._phase))
 
     def rate(self, t: np.ndarray | float) -> np.ndarray:
         """dtau/dt at MET t."""
@@ -38,7 +36,7 @@ class ImuClock:
     def elapsed(self, t: np.ndarray | float) -> np.ndarray:
         """tau(t) - tau0: IMU seconds since t0 (kept separate from tau0 for precision)."""
         dt = np.asarray(t, float) - self.t0
-        wander = self.wander_ppm * PPM / self._omega * (np.cos(self._phase) - np.cos(self._omega * dt + self._phase))
+        wander = self.wander_ppm * PPM / self._omega * (self._cos_phase - np.cos(self._omega * dt + self._phase))
         return dt * (1.0 + self.rate_error_ppm * PPM) + wander
 
     def tau(self, t: np.ndarray | float) -> np.ndarray:

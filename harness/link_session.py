@@ -45,15 +45,15 @@ class Broken(Exception):
 
 
 class _FrameLog:
-    """Frames of one direction as they cross, kept as batches (one MET and wall time each) until
-    the major frame closes."""
+    """Frames of one direction as they cross, with the MET and wall time of each, until the major
+    frame closes."""
 
     def __init__(self) -> None:
         self.ids: list[int] = []
         self.data: list[bytes] = []
-        self.fault: list[int] | None = None
-        self._batches: list[tuple[int, float, float]] = []       # (frames, MET, wall)
-        self._frame_met: list[float] = []                       # or one MET per frame (downlink)
+        self.met: list[float] = []
+        self.wall: list[float] = []
+        self.fault: list[int] | None = None          # None: no fault injected in this log
 
     def add(self, ids: list[int], data: list[bytes], met: float | list[float], wall: float,
             fault: list[int] | None = None) -> None:
@@ -61,32 +61,20 @@ class _FrameLog:
             self.fault = (self.fault if self.fault is not None else [0] * len(self.data)) + (fault or [0] * len(data))
         self.ids += ids
         self.data += data
-        if isinstance(met, list):
-            self._frame_met += met
-            self._batches.append((len(data), math.nan, wall))
-        else:
-            self._batches.append((len(data), met, wall))
+        self.met += met if isinstance(met, list) else [met] * len(data)
+        self.wall += [wall] * len(data)
 
     def extend(self, other: "_FrameLog") -> None:
         """Put other's frames first (uplink that arrived while nothing was open)."""
-        merged = _FrameLog()
-        for log in (other, self):
-            merged.ids += log.ids
-            merged.data += log.data
-            merged._batches += log._batches
-            merged._frame_met += log._frame_met
-        merged.fault = None if other.fault is None and self.fault is None else \
-            (other.fault or [0] * len(other.data)) + (self.fault or [0] * len(self.data))
-        self.__dict__.update(merged.__dict__)
+        if other.fault is not None or self.fault is not None:
+            self.fault = (other.fault or [0] * len(other.data)) + (self.fault or [0] * len(self.data))
+        self.ids, self.data = other.ids + self.ids, other.data + self.data
+        self.met, self.wall = other.met + self.met, other.wall + self.wall
 
     def frames(self, tau) -> Frames:
-        counts = np.array([n for n, _, _ in self._batches], np.int64)
-        met = np.repeat(np.array([m for _, m, _ in self._batches], float), counts)
-        if self._frame_met:
-            met[np.isnan(met)] = self._frame_met
-        wall = np.repeat(np.array([w for _, _, w in self._batches], float), counts)
-        fault = np.zeros(len(self.data), np.uint8) if self.fault is None else np.asarray(self.fault, np.uint8)
-        return Frames(np.asarray(self.ids, np.int16), self.data, met, tau(met), wall, fault)
+        met = np.array(self.met, float)
+        fault = np.zeros(len(self.data), np.uint8) if self.fault is None else np.array(self.fault, np.uint8)
+        return Frames(np.array(self.ids, np.int16), self.data, met, tau(met), np.array(self.wall, float), fault)
 
 
 @dataclass
@@ -147,9 +135,9 @@ class LinkSession:
         self._take_orphans()
         if self.realtime:
             self._paced(frame)
+            self._send_control(Sync(frame.second), frame.sync_met)
         else:
             self._send_frame(frame)
-        self._send_control(Sync(frame.second), frame.sync_met)
         self.open[-1].sync_wall = now = time.perf_counter()
         if self.realtime:
             self._check_overdue()
@@ -180,8 +168,11 @@ class LinkSession:
 
     # --- downlink -----------------------------------------------------------------------
     def _send_frame(self, frame: MajorFrame) -> None:
-        """The frame's pulls and tracker messages, in bus order, in one batch."""
-        self._send(*frame.downlink(), data=True)
+        """The frame's pulls and tracker messages in bus order, then SYNC, in one batch."""
+        ids, messages, mets = frame.downlink()
+        sync = Sync(frame.second)
+        self._send(ids + [Sync.CAN_ID], messages + [sync.encode()], mets + [frame.sync_met], faulty=len(ids))
+        self.open[-1].record.messages.append((MESSAGE_TOPICS[Sync], frame.sync_met, sync))
 
     def _paced(self, frame: MajorFrame) -> None:
         """Realtime: each message at its MET on the wall clock; the lag of each pull is recorded."""
@@ -192,22 +183,23 @@ class LinkSession:
             target = self._wall0 + (met - self._met0)
             self._pump_until(target)
             lag = time.perf_counter() - target
-            self._send([can_id], [message], [met], data=True)
+            self._send([can_id], [message], [met], faulty=1)
             if can_id == ImuPull.CAN_ID:
                 self.open[-1].pacing.append((met, lag, math.nan))
 
     def _send_control(self, message, met: float) -> None:
-        self._send([message.CAN_ID], [message.encode()], [met], data=False)
+        self._send([message.CAN_ID], [message.encode()], [met], faulty=0)
         self.open[-1].record.messages.append((MESSAGE_TOPICS[type(message)], met, message))
 
-    def _send(self, ids: list[int], messages: list[bytes], mets: list[float], data: bool) -> None:
-        """Frame, inject faults (data messages only), send in one batch, record each frame."""
+    def _send(self, ids: list[int], messages: list[bytes], mets: list[float], faulty: int) -> None:
+        """Frame, inject faults (into the first `faulty` messages: data, never control), send in one
+        batch, record each frame."""
         self._check_interrupted()
         frame_ids, frames, counts = self._framing.encode_many(ids, messages)
         frame_met = mets if len(counts) == len(frames) else [m for m, n in zip(mets, counts) for _ in range(n)]
         faults = None
-        if data and self.faults.active:
-            frame_ids, frames, faults, frame_met = self._inject(messages, frame_ids, frames, counts, mets)
+        if faulty and self.faults.active:
+            frame_ids, frames, faults, frame_met = self._inject(messages, frame_ids, frames, counts, mets, faulty)
             kept = [k for k, code in enumerate(faults) if code != FAULT_CODES["drop"]]
             self.link.send_many([frame_ids[k] for k in kept], [frames[k] for k in kept])
         else:
@@ -215,10 +207,14 @@ class LinkSession:
         self.open[-1].down.add(frame_ids, frames, list(frame_met), time.time(), faults)
         self.met = max(self.met, mets[-1])
 
-    def _inject(self, messages, frame_ids, frames, counts, mets):
+    def _inject(self, messages, frame_ids, frames, counts, mets, faulty: int):
         out_ids, out_frames, out_codes, out_met, at = [], [], [], [], 0
-        for message, n, met in zip(messages, counts, mets):
-            f_ids, f_data, codes = self.faults.apply(len(message), frame_ids[at:at + n], frames[at:at + n])
+        for k, (message, n, met) in enumerate(zip(messages, counts, mets)):
+            f_ids, f_data = frame_ids[at:at + n], frames[at:at + n]
+            if k < faulty:
+                f_ids, f_data, codes = self.faults.apply(len(message), f_ids, f_data)
+            else:
+                codes = [0] * n
             out_ids += f_ids
             out_frames += f_data
             out_codes += codes

@@ -87,7 +87,7 @@ def test_covariance_propagation_matches_the_closed_form_gyro_model():
     noise = GyroNoise.from_flight_units(0.01, 0.05)
     p0 = np.diag([1e-10] * 3 + [(0.5 * DEG_H) ** 2] * 3)
     f = Mekf(quat.IDENTITY, (0.0, 0.0, 0.0), p0.copy(), 0.0, noise)
-    shape = 0.75 * np.eye(3)
+    shape = tuple(0.75 * np.eye(3).ravel())                     # row-major 9 floats
     for _ in range(100):                                       # 10 s at rest in 0.1 s steps
         f.propagate(Increments.of(np.zeros((10, 3)), np.full(10, 0.01)), shape)
     t, sv2, su2 = 10.0, noise.arw ** 2, noise.brw ** 2
@@ -101,7 +101,7 @@ def test_covariance_propagation_matches_the_closed_form_gyro_model():
 def test_propagation_with_a_known_bias_follows_the_true_rotation():
     omega, bias = np.array([0.0, np.radians(0.3), 0.0]), np.array([1e-6, -2e-6, 3e-6])
     f = Mekf(quat.IDENTITY, tuple(bias), np.eye(6) * 1e-12, 0.0, GyroNoise(0.0, 0.0))
-    f.propagate(Increments.of(np.tile((omega + bias) * 0.01, (100, 1)), np.full(100, 0.01)), np.eye(3))
+    f.propagate(Increments.of(np.tile((omega + bias) * 0.01, (100, 1)), np.full(100, 0.01)), tuple(np.eye(3).ravel()))
     assert (Rotation.from_quat(f.q).inv() * Rotation.from_rotvec(omega * 1.0)).magnitude() < 1e-12
     assert np.isclose(f.met, 1.0)
 
@@ -111,12 +111,10 @@ def test_update_is_the_linear_kalman_update_for_a_small_error():
     p[0, 3] = p[3, 0] = 1.0 * ARCSEC ** 2
     f = Mekf(quat.IDENTITY, (0.0, 0.0, 0.0), p.copy(), 0.0, GyroNoise(0.0, 0.0))
     r = np.eye(3) * 4.0 * ARCSEC ** 2
-    r4 = np.zeros((4, 4))
-    r4[:3, :3] = r                               # the form update takes
     z = np.array([2.0, -3.0, 4.0]) * ARCSEC
     inn = f.innovation(tuple(Rotation.from_rotvec(z).as_quat()), r.ravel().tolist())
     assert np.isclose(inn.chi2, 4 / 8 + 9 / 13 + 16 / 20)
-    f.update(inn, r4)
+    f.update(inn)
     assert np.allclose(Rotation.from_quat(f.q).as_rotvec() / ARCSEC, [1.0, -3 * 9 / 13, 4 * 16 / 20], atol=1e-6)
     assert np.isclose(f.bias[0] / ARCSEC, 1.0 * 2.0 / 8.0)         # through the cross-covariance
     assert np.isclose(f.P[0, 0] / ARCSEC ** 2, 4 * 4 / 8)

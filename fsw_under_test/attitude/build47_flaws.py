@@ -18,6 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from fsw_under_test.attitude import mat3
 from fsw_under_test.attitude.estimator import AttitudeEstimator
 from fsw_under_test.attitude.mekf import Mekf
 from fsw_under_test.attitude.params import EstimatorParams
@@ -92,7 +93,8 @@ class Build47Estimator(AttitudeEstimator):
         if np.any(overlap > 0):
             dt, c = overlap[overlap > 0], cov[overlap > 0]
             bridged = float(dt.sum())
-            f.P[:3, :3] += bridged ** 2 * (np.tensordot(dt, c, axes=1) / bridged)
+            extra = bridged ** 2 * (np.tensordot(dt, c, axes=1) / bridged)
+            f.cov = f.cov._replace(a=mat3.add(f.cov.a, tuple(extra.ravel().tolist())))
 
     def _imu_good(self, intervals: Intervals) -> bool:
         return bool(intervals.good.any())        # no tracker-only mode in Build 4.7

@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from fsw_under_test.attitude import quat
+from fsw_under_test.attitude.mat3 import Mat
 from fsw_under_test.attitude.mekf import DEG_H, Mekf
 from fsw_under_test.attitude.misalignment import MisalignmentFilter
 from fsw_under_test.attitude.output import (IMU_GOOD, NAN3, TRACKER_USED, TRACKER_VALID, AttitudeSecond,
@@ -93,8 +94,6 @@ class AttitudeEstimator:
         self._check_gyro_set(tl)
         nu, chi2, used, accepted, rejected, reset = NAN3, np.nan, False, 0, 0, False
         epochs, informative, r_rows = valid.epoch.tolist(), valid.informative.tolist(), valid.r.reshape(-1, 9).tolist()
-        r4 = np.zeros((len(valid), 4, 4))
-        r4[:, :3, :3] = valid.r
         for i, q in enumerate(valid.q.tolist()):
             if self.filter is None and not informative[i]:
                 rejected += 1                    # cannot initialise the filter: wait for the next
@@ -102,7 +101,7 @@ class AttitudeEstimator:
             if self.filter is None:
                 self._start(tuple(q), epochs[i])
             self._propagate(tl, epochs[i])
-            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), r4[i], r_rows[i], informative[i])
+            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), tuple(r_rows[i]), informative[i])
             accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
         if self.filter is not None:      # commit only up to the last sample: see _published
             self._propagate(tl, min(end, tl.end[-1]))
@@ -122,17 +121,18 @@ class AttitudeEstimator:
         f, self.coast = self.filter, None
         if f is None:
             return
-        p_bias = f.P[3:, 3:] + self.noise.factor * self.noise.brw ** 2 * max(met - f.met, 0.0) * np.eye(3)
-        f.P = self._p0()
-        f.P[3:, 3:] = p_bias
-        f.q, f.met, self._force = q, met, True
+        p = self._p0()
+        p[3:, 3:] = f.P[3:, 3:] + self.noise.factor * self.noise.brw ** 2 * max(met - f.met, 0.0) * np.eye(3)
+        f.P, f.q, f.met, self._force = p, q, met, True
 
     def _check_gyro_set(self, tl: Timeline) -> None:
         """A new gyro set changes what body bias the gyros show (the parity part of the 4 gyro
         biases): let the bias re-converge."""
         mask = tl.last_mask
         if self.filter is not None and self._mask is not None and not np.array_equal(mask, self._mask):
-            self.filter.P[3:, 3:] += (self.p.bias_sigma0_deg_h * DEG_H) ** 2 * np.eye(3)
+            p = self.filter.P.copy()
+            p[3:, 3:] += (self.p.bias_sigma0_deg_h * DEG_H) ** 2 * np.eye(3)
+            self.filter.P = p
         self._mask = mask
 
     def _propagate(self, tl: Timeline, t: float, f: Mekf | None = None) -> None:
@@ -141,19 +141,18 @@ class AttitudeEstimator:
             f.propagate(*tl.slice(f.met, t))
             f.met = t
 
-    def _measure(self, epoch: float, q: quat.Quat, r4: np.ndarray, r_row: list[float],
-                 informative: bool) -> tuple[bool, tuple, float, bool]:
-        """Reset check, gate and update; (used, innovation, chi-square, reset). The measurement
-        covariance as Mekf.update and Mekf.innovation take it (4 x 4 padded, 9 floats)."""
+    def _measure(self, epoch: float, q: quat.Quat, r: Mat, informative: bool) -> tuple[bool, tuple, float, bool]:
+        """Reset check, gate and update; (used, innovation, chi-square, reset); r: the measurement
+        covariance, row-major 9 floats."""
         f = self.filter
         reset = self._reset_due(epoch)
         if reset:
             f.P, self._force = self._p0(), True  # bias estimate kept
-        inn = f.innovation(q, r_row)
+        inn = f.innovation(q, r)
         if not informative and (self._force or not self._converged()):
             return False, inn.nu, inn.chi2, reset    # refused: a zero variance must not be forced in
         if self._force or inn.chi2 <= self.p.chi2_threshold:
-            f.update(inn, r4)
+            f.update(inn)
             self._force, self._last_accepted = False, epoch
             return True, inn.nu, inn.chi2, reset
         return False, inn.nu, inn.chi2, reset
@@ -163,7 +162,7 @@ class AttitudeEstimator:
         with a zero variance term go through the gate (its update collapses the attitude
         covariance on that axis and moves the bias by up to ~5 bias sigmas)."""
         limit = self.p.converged_bias_sigma_deg_h * DEG_H
-        return bool(np.all(np.diag(self.filter.P)[3:] < limit ** 2))
+        return all(v < limit ** 2 for v in self.filter.cov.diagonal()[3:])
 
     def _reset_due(self, epoch: float) -> bool:
         """More than reset_after_s since the latest accepted measurement (none pending forced)."""
@@ -190,7 +189,7 @@ class AttitudeEstimator:
     def _publish(self, second, end, tl, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
         f = self._published(tl, end) if tl is not None and self.filter is not None else self.filter
         bias = np.array(f.bias) if f is not None else NAN3
-        cov = np.diag(f.P).copy() if f is not None else np.full(6, np.nan)
+        cov = np.array(f.cov.diagonal()) if f is not None else np.full(6, np.nan)
         if self.coast is not None:
             q, rate = self.coast.q, self.coast.rate
             cov[:3] = self.coast.att_var

@@ -99,3 +99,11 @@ def noise_shape(mask: np.ndarray, cal: GyroCalibration) -> np.ndarray:
     """(G^T G)^-1: how equal, independent per-gyro noise maps into body axes for this gyro set
     (3/4 I for the full symmetric pyramid)."""
     return solver(cal, np.asarray(mask, bool))[1]
+
+
+def noise_shape_floats(mask: np.ndarray, cal: GyroCalibration) -> tuple[float, ...]:
+    """noise_shape as the filter takes it: row-major 9 floats (cached with the solver)."""
+    key = ("shape", _mask_key(np.asarray(mask, bool)))
+    if key not in cal.solvers:
+        cal.solvers[key] = tuple(noise_shape(mask, cal).ravel().tolist())
+    return cal.solvers[key]

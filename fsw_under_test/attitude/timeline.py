@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape
+from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape, noise_shape_floats
 from fsw_under_test.attitude.increments import Increments, Prefix
+from fsw_under_test.attitude.mat3 import EYE, ZERO, Mat
 
 EMPTY = Increments((0.0, 0.0, 0.0), 0.0)
 
@@ -86,16 +87,16 @@ class Timeline:
         self.prefix = Prefix(inc, dt)
         self._keys = mask @ np.array([8, 4, 2, 1])              # np.unique's row order of the masks
         one_set = self.n and (mask.all() or (self._keys == self._keys[0]).all())
-        self.single_shape = noise_shape(mask[0], iv.cal) if one_set else None
+        self.single_shape = noise_shape_floats(mask[0], iv.cal) if one_set else None
         if self.n:
             self.first_rate = (inc[0] / dt[0]).tolist()
             self.last_rate = (inc[-1] / dt[-1]).tolist()
             self.last_mask = mask[-1]
 
-    def slice(self, t0: float, t1: float) -> tuple[Increments, np.ndarray]:
+    def slice(self, t0: float, t1: float) -> tuple[Increments, Mat]:
         """(increment sums, noise shape) covering [t0, t1]."""
         if t1 <= t0 or not self.n:
-            return EMPTY, np.eye(3)
+            return EMPTY, EYE
         p = bisect_right(self.end, t0)            # first interval ending after t0
         q = bisect_left(self.start, t1) - 1       # last interval starting before t1
         if p < q and self.start[0] <= t0 and t1 <= self.end[-1]:
@@ -115,7 +116,7 @@ class Timeline:
                 piece = Increments((rate[0] * d, rate[1] * d, rate[2] * d), d)
                 run = piece if run is None else run.then(piece)
         if run is None:
-            return EMPTY, np.zeros((3, 3))
+            return EMPTY, ZERO
         return run, self.single_shape if self.single_shape is not None else self._shape(t0, t1, run.t)
 
     def _inside(self, p: int, q: int, t0: float, t1: float) -> Increments:
@@ -155,7 +156,7 @@ class Timeline:
         frac = (hi - lo) / (e - s)
         return Increments((x * frac, y * frac, z * frac), hi - lo)
 
-    def _shape(self, t0: float, t1: float, total: float) -> np.ndarray:
+    def _shape(self, t0: float, t1: float, total: float) -> Mat:
         """Time-weighted mean of the gyro sets' noise shapes over the slice (sets differ)."""
         s, e = np.array(self.start), np.array(self.end)
         lo, hi = np.maximum(s, t0), np.minimum(e, t1)
@@ -166,4 +167,4 @@ class Timeline:
         for key in np.unique(self._keys):
             rows = self._keys == key
             shape += dts[rows].sum() * noise_shape(self._masks[np.argmax(rows)], self.cal)
-        return shape / max(total, 1e-12)
+        return tuple((shape / max(total, 1e-12)).ravel().tolist())

@@ -2,18 +2,18 @@
 
 `message_dtype(cls)` is the packed little-endian record of one message, CRC last, with IMU_PULL's
 embedded S-SIRU message as a nested record (`pulls["imu"]["gyro"]` is an (n, 4) array). A second
-of messages is encoded or decoded with one numpy call plus one CRC per message (binascii), which
+of messages is encoded or decoded with one numpy call plus the CRCs of all rows at once (icd.crc), which
 is what lets both ends of the link run far faster than real time. Single messages keep using
 `Message.encode()` / `decode()`; the two are byte-identical (tests/test_icd_bulk.py).
 """
 from __future__ import annotations
 
-import binascii
 from functools import lru_cache
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from . import crc
 from .messages import CorruptMessage, ImuMessage, ImuPull, Message
 
 _CODES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8",
@@ -43,17 +43,15 @@ def empty(cls: type[Message], n: int) -> np.ndarray:
     return np.zeros(n, message_dtype(cls))
 
 
-def _bodies(records: np.ndarray) -> bytes:
-    """The records' bytes without their CRCs, back to back (nested records are copied first)."""
+def _bodies(records: np.ndarray) -> np.ndarray:
+    """(n, size - 2) uint8: each record's bytes without its CRC (nested records are copied first)."""
     raw = np.ascontiguousarray(records).view(np.uint8).reshape(len(records), records.dtype.itemsize)
-    return raw[:, :-2].tobytes()
+    return raw[:, :-2]
 
 
 def crc_fill(records: np.ndarray) -> np.ndarray:
     """Set each record's CRC (CRC-16/CCITT-FALSE over the bytes before it); returns records."""
-    body = _bodies(records)
-    n = records.dtype.itemsize - 2
-    records["crc"] = [binascii.crc_hqx(body[i:i + n], 0xFFFF) for i in range(0, len(body), n)]
+    records["crc"] = crc.rows(_bodies(records))
     return records
 
 
@@ -73,10 +71,7 @@ def decode_records(cls: type[Message], messages: Sequence[bytes]) -> np.ndarray:
 
 def crc_ok(records: np.ndarray) -> np.ndarray:
     """(n,) bool: each record's CRC matches its bytes (an IMU_PULL's embedded message, say)."""
-    body = _bodies(records)
-    n = records.dtype.itemsize - 2
-    crc = [binascii.crc_hqx(body[i:i + n], 0xFFFF) for i in range(0, len(body), n)]
-    return np.asarray(crc, np.uint16) == records["crc"]
+    return crc.rows(_bodies(records)) == records["crc"]
 
 
 def to_records(cls: type[Message], messages: Iterable[Message]) -> np.ndarray:

@@ -69,7 +69,7 @@ def _b64(value: bytes) -> str:
     return base64.b64encode(value).decode()
 
 
-class _Raw(str):
+class Raw(str):
     """A preformatted JSON number: %r of it gives its text unquoted."""
     def __repr__(self) -> str:
         return str(self)
@@ -114,7 +114,7 @@ class MessageEncoder:
             total = sum(map(flat.__getitem__, self._floats))      # finite iff every value is (or overflow)
             if type(total) is not float or not math.isfinite(total):
                 for i in self._floats:                         # NaN/inf -> null, numpy scalars -> float
-                    flat[i] = _Raw(num(flat[i]))
+                    flat[i] = Raw(num(flat[i]))
         for i in self._bytes:
             flat[i] = _b64(flat[i])
         row = self.template % tuple(flat)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import math
 import platform
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from harness.recording.blocks import ENCODING, BlockLayout
-from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, json_safe,
+from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, Raw, json_safe,
                                          message_schema, num, object_schema)
 from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, MESSAGE_TOPICS, TRUTH_ATTITUDE, TRUTH_MESSAGES,
                                       TRUTH_PULLS, TRUTH_SECOND, TRUTH_TRACKERS)
@@ -251,11 +252,15 @@ class RunRecorder:
         self.close()
 
 
+_SECOND_ROW = ('{"second":%d,"messages":%d,"stale":%d,"skipped":%d,"gyro_bias_deg_h":[%r,%r,%r,%r],'
+               '"bias_body_deg_h":[%r,%r,%r],"ast2_rel_misalignment_arcsec":[%r,%r,%r]}')
+
+
 def _second_row(t) -> bytes:
-    def vec(name: str, n: int) -> str:
-        values = np.asarray(getattr(t, name, np.full(n, np.nan)), float).reshape(-1)
-        return "[" + ",".join(num(v) for v in values) + "]"
-    return (f'{{"second":{int(t.second)},"messages":{int(t.messages_in_second)},"stale":{int(np.sum(t.pull_stale))},'
-            f'"skipped":{int(np.sum(t.pull_skipped))},"gyro_bias_deg_h":{vec("gyro_bias_deg_h", 4)},'
-            f'"bias_body_deg_h":{vec("bias_body_deg_h", 3)},'
-            f'"ast2_rel_misalignment_arcsec":{vec("ast2_rel_misalignment_arcsec", 3)}}}').encode()
+    floats = [*np.asarray(t.gyro_bias_deg_h, float).reshape(4).tolist(),
+              *np.asarray(t.bias_body_deg_h, float).reshape(3).tolist(),
+              *np.asarray(t.ast2_rel_misalignment_arcsec, float).reshape(3).tolist()]
+    if not math.isfinite(sum(floats)):
+        floats = [Raw(num(v)) for v in floats]
+    return (_SECOND_ROW % (int(t.second), int(t.messages_in_second), int(np.count_nonzero(t.pull_stale)),
+                           int(np.sum(t.pull_skipped)), *floats)).encode()

@@ -101,9 +101,9 @@ def noise_shape(mask: np.ndarray, cal: GyroCalibration) -> np.ndarray:
     return solver(cal, np.asarray(mask, bool))[1]
 
 
-def noise_shape_floats(mask: np.ndarray, cal: GyroCalibration) -> tuple[float, ...]:
-    """noise_shape as the filter takes it: row-major 9 floats (cached with the solver)."""
-    key = ("shape", _mask_key(np.asarray(mask, bool)))
+def noise_shape_floats(mask: np.ndarray | int, cal: GyroCalibration) -> tuple[float, ...]:
+    """noise_shape of a gyro set (or its key) as the filter takes it: row-major 9 floats, cached."""
+    key = ("shape", mask if isinstance(mask, int) else _mask_key(np.asarray(mask, bool)))
     if key not in cal.solvers:
-        cal.solvers[key] = tuple(noise_shape(mask, cal).ravel().tolist())
+        cal.solvers[key] = tuple(solver(cal, key[1])[1].ravel().tolist())
     return cal.solvers[key]

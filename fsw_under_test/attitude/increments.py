@@ -55,15 +55,15 @@ class Prefix:
     def __init__(self, inc: np.ndarray, dt: np.ndarray) -> None:
         n = len(dt)
         sums = np.zeros((n + 1, 10))             # row k: S, T, C, W of elements 0..k-1
-        np.cumsum(inc, axis=0, out=sums[1:, 0:3])
-        np.cumsum(dt, out=sums[1:, 3])
+        np.add.accumulate(inc, axis=0, out=sums[1:, 0:3])    # cumsum without its Python wrapper
+        np.add.accumulate(dt, out=sums[1:, 3])
         b, tb = sums[:-1, 0:3], sums[:-1, 3:4]   # B_j, T_j: the sums before element j
         terms = np.empty((n, 6))
         np.subtract(b[:, 1] * inc[:, 2], b[:, 2] * inc[:, 1], out=terms[:, 0])
         np.subtract(b[:, 2] * inc[:, 0], b[:, 0] * inc[:, 2], out=terms[:, 1])
         np.subtract(b[:, 0] * inc[:, 1], b[:, 1] * inc[:, 0], out=terms[:, 2])
         np.subtract(tb * inc, dt[:, None] * b, out=terms[:, 3:])
-        np.cumsum(terms, axis=0, out=sums[1:, 4:])
+        np.add.accumulate(terms, axis=0, out=sums[1:, 4:])
         self.sums = sums
 
     def range(self, p: int, q: int) -> Increments:

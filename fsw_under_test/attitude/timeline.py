@@ -14,11 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments, noise_shape, noise_shape_floats
+from fsw_under_test.attitude.gyro_rates import (ALL_GYROS, KEY_WEIGHTS, GyroCalibration, body_increments, noise_shape,
+                                                noise_shape_floats)
 from fsw_under_test.attitude.increments import Increments, Prefix
 from fsw_under_test.attitude.mat3 import EYE, ZERO, Mat
 
 EMPTY = Increments((0.0, 0.0, 0.0), 0.0)
+ROW_ORDER = np.array([8, 4, 2, 1])      # mask keys in np.unique's row order (the order shapes are summed)
 
 
 @dataclass
@@ -83,15 +85,22 @@ class Timeline:
         dt = e - s
         self.cal, self.n = iv.cal, len(s)
         self.start, self.end = s.tolist(), e.tolist()
-        self._inc, self._masks = inc.tolist(), mask     # lists: a slice reads a few rows in Python
+        self._inc, self._masks = inc.ravel().tolist(), mask    # flat: a slice reads a few rows in Python
         self.prefix = Prefix(inc, dt)
-        self._keys = mask @ np.array([8, 4, 2, 1])              # np.unique's row order of the masks
-        one_set = self.n and (mask.all() or (self._keys == self._keys[0]).all())
-        self.single_shape = noise_shape_floats(mask[0], iv.cal) if one_set else None
+        self.single_shape = self._single_shape(mask)
         if self.n:
-            self.first_rate = (inc[0] / dt[0]).tolist()
-            self.last_rate = (inc[-1] / dt[-1]).tolist()
+            self.first_rate = [v / (self.end[0] - self.start[0]) for v in self._inc[:3]]
+            self.last_rate = [v / (self.end[-1] - self.start[-1]) for v in self._inc[-3:]]
             self.last_mask = mask[-1]
+
+    def _single_shape(self, mask: np.ndarray) -> Mat | None:
+        """The noise shape when one gyro set serves the whole second, else None."""
+        if not self.n:
+            return None
+        if mask.all():
+            return noise_shape_floats(ALL_GYROS, self.cal)
+        keys = mask @ KEY_WEIGHTS
+        return noise_shape_floats(mask[0], self.cal) if (keys == keys[0]).all() else None
 
     def slice(self, t0: float, t1: float) -> tuple[Increments, Mat]:
         """(increment sums, noise shape) covering [t0, t1]."""
@@ -123,13 +132,13 @@ class Timeline:
         """The usual slice, p < q, no extrapolation: interval p from t0 on, p+1..q-1 whole, q up to
         t1; the same sums as joining the three runs with Increments.then."""
         s_p, e_p, s_q, e_q = self.start[p], self.end[p], self.start[q], self.end[q]
-        ax, ay, az = self._inc[p]
+        ax, ay, az = self._inc[3 * p:3 * p + 3]
         if t0 > s_p:
             f = (e_p - t0) / (e_p - s_p)
             ax, ay, az, tau = ax * f, ay * f, az * f, e_p - t0
         else:
             tau = e_p - s_p
-        bx, by, bz = self._inc[q]
+        bx, by, bz = self._inc[3 * q:3 * q + 3]
         if t1 < e_q:
             f = (t1 - s_q) / (e_q - s_q)
             bx, by, bz, sigma = bx * f, by * f, bz * f, t1 - s_q
@@ -150,7 +159,7 @@ class Timeline:
     def _piece(self, i: int, t0: float, t1: float) -> Increments:
         s, e = self.start[i], self.end[i]
         lo, hi = max(s, t0), min(e, t1)
-        x, y, z = self._inc[i]
+        x, y, z = self._inc[3 * i:3 * i + 3]
         if lo == s and hi == e:
             return Increments((x, y, z), e - s)
         frac = (hi - lo) / (e - s)
@@ -164,7 +173,8 @@ class Timeline:
         dts[0] += max(min(t1, s[0]) - t0, 0.0)           # extrapolated before / after
         dts[-1] += max(t1 - max(t0, e[-1]), 0.0)
         shape = np.zeros((3, 3))
-        for key in np.unique(self._keys):
-            rows = self._keys == key
+        keys = self._masks @ ROW_ORDER
+        for key in np.unique(keys):
+            rows = keys == key
             shape += dts[rows].sum() * noise_shape(self._masks[np.argmax(rows)], self.cal)
         return tuple((shape / max(total, 1e-12)).ravel().tolist())

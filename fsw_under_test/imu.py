@@ -18,7 +18,7 @@ from icd.messages import (ACCEL_LSB_M_S, GYRO_LSB_RAD, IMU_COUNTS_PER_MESSAGE, I
 
 MINOR_FRAME_S = 0.01              # one pull per minor frame
 END_OF_SECOND_MARGIN_S = 0.005    # the second's last pull is at MET n + 1.00 (+ jitter)
-BITS = 1 << np.arange(8)          # status bits 0-3 gyro A-D valid, 4-7 accelerometer A-D valid
+# status bits 0-3: gyro A-D valid, 4-7: accelerometer A-D valid
 LSB = np.array([GYRO_LSB_RAD] * 4 + [ACCEL_LSB_M_S] * 4)    # of the eight counters
 
 
@@ -74,46 +74,60 @@ class ImuUnwrapper:
         if not len(met):
             return self._observations(pulls, met, np.zeros(0, bool), np.zeros(0, np.int64), tag,
                                       np.zeros(0, np.int64), np.zeros((0, 8), np.int64))
-        prev_met = np.concatenate([[self._last[0]], met[:-1]])
-        prev_tag = np.concatenate([[self._last[1]], tag[:-1]])
-        elapsed = met - prev_met
-        step = unwrap_step((tag - prev_tag) % TIME_TAG_MODULUS, elapsed * IMU_COUNTS_PER_S,
+        elapsed = steps(met, self._last[0])
+        step = unwrap_step(steps(tag, self._last[1]) % TIME_TAG_MODULUS, elapsed * IMU_COUNTS_PER_S,
                            TIME_TAG_MODULUS).astype(np.int64)
         new = step != 0
-        # a pull lost on the link read (about) one message: not a message the bus missed
-        lost_pulls = np.maximum(np.rint(elapsed / MINOR_FRAME_S) - 1, 0)
-        n_skipped = (np.maximum(np.rint(step / IMU_COUNTS_PER_MESSAGE) - 1 - lost_pulls, 0) * new).astype(np.int64)
-        advancing = np.nonzero(new)[0]
+        n_skipped = self._skips(elapsed, step, new)
         if first:
             step[0], new[0], n_skipped[0] = tag[0], True, 0
-            advancing = advancing[advancing > 0]
-        counts = self._advance(advancing, step, raw)
-        count = self._count + np.cumsum(step)
+        counts = self._advance(None if not first and new.all() else np.flatnonzero(new[1:] if first else new)
+                               + first, step, raw)
+        count = np.add.accumulate(step)
+        count += self._count
         self._count, self._last = int(count[-1]), (float(met[-1]), int(tag[-1]))
-        self.stale += int(np.count_nonzero(~new))
-        self.skipped += int(n_skipped.sum())
+        self.stale += len(new) - int(np.count_nonzero(new))
+        self.skipped += int(np.add.reduce(n_skipped))
         return self._observations(pulls, met, new, n_skipped, tag, count, counts)
 
     @staticmethod
+    def _skips(elapsed: np.ndarray, step: np.ndarray, new: np.ndarray) -> np.ndarray:
+        """Messages the bus missed before each pull: tag steps of more than one message."""
+        if np.maximum.reduce(step) < 1.5 * IMU_COUNTS_PER_MESSAGE:   # none rounds to two messages
+            return np.zeros(len(step), np.int64)
+        # a pull lost on the link read (about) one message: not a message the bus missed
+        lost_pulls = np.maximum(np.rint(elapsed / MINOR_FRAME_S) - 1, 0)
+        return (np.maximum(np.rint(step / IMU_COUNTS_PER_MESSAGE) - 1 - lost_pulls, 0) * new).astype(np.int64)
+
+    @staticmethod
     def _observations(pulls, met, new, n_skipped, tag, count, counts) -> Observations:
-        valid = (pulls["imu"]["status"][:, None] & BITS) != 0
+        valid = np.unpackbits(pulls["imu"]["status"][:, None], axis=1, bitorder="little").view(bool)  # bit i: column i
         scaled = counts * LSB
         return Observations(pulls["pull_seq"].astype(np.int64), met, new, n_skipped, tag, count / IMU_COUNTS_PER_S,
                             scaled[:, :4], scaled[:, 4:], valid[:, :4], valid[:, 4:])
 
-    def _advance(self, rows: np.ndarray, step: np.ndarray, raw: np.ndarray) -> np.ndarray:
-        """Counters of every pull (n, 8): new messages advance by their unwrapped increments."""
-        if len(rows) == len(step):               # every pull read a new message
+    def _advance(self, rows: np.ndarray | None, step: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        """Counters of every pull (n, 8): new messages (rows; None: all) advance by their unwrapped increments."""
+        if rows is None:
             d, self._rate = counter_steps(raw, step, self._raw, self._rate)
+            self._raw = raw[-1].copy()
         else:
             d = np.zeros((len(step), 8), np.int64)
             if len(rows):
                 d[rows], self._rate = counter_steps(raw[rows], step[rows], self._raw, self._rate)
-        if len(rows):
-            self._raw = raw[rows[-1]].copy()
-        counts = self._counts + np.cumsum(d, axis=0)
+                self._raw = raw[rows[-1]].copy()
+        counts = np.add.accumulate(d, axis=0)
+        counts += self._counts
         self._counts = counts[-1]
         return counts
+
+
+def steps(x: np.ndarray, before) -> np.ndarray:
+    """x[i] - x[i - 1], with x[-1] = before."""
+    out = np.empty_like(x)
+    out[0] = x[0] - before
+    np.subtract(x[1:], x[:-1], out=out[1:])
+    return out
 
 
 class MessageCounter:

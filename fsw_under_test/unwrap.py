@@ -28,12 +28,17 @@ def counter_steps(raw: np.ndarray, tag_steps: np.ndarray, last_raw: np.ndarray,
     """Unwrapped counter increments (n, c) of n new messages and the increment rate (per IMU
     count) of the last: raw counters (n, c), their time-tag steps (n,) in IMU counts, and the
     counters and increment rate before the first."""
-    stacked = np.concatenate([last_raw[None].astype(raw.dtype), raw]).astype(np.int16)
+    stacked = np.empty((len(raw) + 1, raw.shape[1]), np.int16)
+    stacked[0], stacked[1:] = last_raw, raw                      # as int16 (wrapping)
     near = (stacked[1:] - stacked[:-1]).astype(np.int64)         # int16 wraps: the nearest congruent steps
     step = tag_steps[:, None]
     rate = near / step
-    expected = np.concatenate([last_rate[None], rate[:-1]]) * step
-    if (np.abs(expected - near) < MODULUS / 2 - 1).all():        # a count of margin: the rule picks near
+    expected = np.empty_like(rate)
+    expected[0] = last_rate
+    expected[1:] = rate[:-1]
+    expected *= step
+    expected -= near
+    if np.logical_and.reduce(np.abs(expected) < MODULUS / 2 - 1, axis=None):   # a count of margin: the rule picks near
         return near, rate[-1]
     raw_step = near % MODULUS
 

@@ -241,28 +241,29 @@ class LinkSession:
             raise self._crash()
 
     def _receive(self, ids: list[int], datas: list[bytes]) -> None:
-        """Attribute the frames, up to each ACK, to the oldest open frame (ACK(n) closes frame n)."""
+        """Attribute the frames, up to each ACK, to the oldest open frame (ACK(n) closes frame n).
+        FSW_SAMPLEs (all but a few messages a second) are only collected, in bulk."""
         wall = time.time()
         if ids and ids[0] < 0:                       # serial: split the byte stream into its frames
             *frames, self._partial = (self._partial + b"".join(datas)).split(SERIAL_DELIMITER)
             datas = [f + SERIAL_DELIMITER for f in frames]
             ids = [-1] * len(datas)
-        results = self._decoder.feed_indexed(ids, datas)
+        got = self._decoder.feed_batch(ids, datas)
         frame_at = message_at = 0
-        for i, (k, can_id, data) in enumerate(results):
-            if can_id == FswSample.CAN_ID:
-                continue
-            target = self._take(ids, datas, results, frame_at, k + 1, message_at, i, wall)
+        for i in np.flatnonzero(got.can_id != FswSample.CAN_ID).tolist():
+            k = int(got.frame[i])
+            target = self._take(ids, datas, got.messages, frame_at, k + 1, message_at, i, wall)
             frame_at, message_at = k + 1, i + 1
-            self._on_message(target, can_id, data)
-        self._take(ids, datas, results, frame_at, len(datas), message_at, len(results), wall)
+            self._on_message(target, int(got.can_id[i]), got.messages[i])
+        self._take(ids, datas, got.messages, frame_at, len(datas), message_at, len(got), wall)
 
-    def _take(self, ids, datas, results, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
-        """Frames f0:f1 and the samples among messages m0:m1 go to the receiving frame (returned)."""
+    def _take(self, ids, datas, messages, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
+        """Frames f0:f1 and messages m0:m1 (FSW_SAMPLEs only) go to the receiving frame (returned)."""
         target = self.open[0] if self.open else self._orphans
         if f1 > f0:
             target.up.add(ids[f0:f1], datas[f0:f1], self._uplink_met(), wall)
-        target.samples += [data for _, can_id, data in results[m0:m1] if can_id == FswSample.CAN_ID]
+        if m1 > m0:
+            target.samples += messages[m0:m1]
         return target
 
     def _on_message(self, target: _Open, can_id: int, data: bytes) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_REJECTED, SAMPLE_STALE, SAMPLE_TAG_VALID
 from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
-from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
+from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations, pairwise, steps
 from fsw_under_test.runtime import STATUS_IMU_OK, FlightSoftware, SecondReport, fsw_params, main
 from fsw_under_test.samples import body_rates, sample_records
 
@@ -74,17 +74,23 @@ class Build47(FlightSoftware):
         if self._prev is None:                   # the run's first row: no dt (NaN), so accepted; no rate
             self._prev = (np.nan, False, obs.gyro_angle[0], obs.gyro_valid[0])
         p_tag, p_accepted, p_angle, p_valid = self._prev
-        dt = tag - np.concatenate([[p_tag], tag[:-1]])
+        dt = steps(tag, p_tag)
         accepted = np.isnan(dt) | (np.abs(dt - NOMINAL_DT_S) <= self.tolerance)
-        both = accepted & np.concatenate([[p_accepted], accepted[:-1]])
-        d_angle = obs.gyro_angle - np.vstack([p_angle, obs.gyro_angle[:-1]])
-        valid = obs.gyro_valid & np.vstack([p_valid, obs.gyro_valid[:-1]])
-        rate = np.full((len(obs), 3), np.nan)
-        if both.any():
-            rate[both] = body_rates(d_angle[both], NOMINAL_DT_S, valid[both])
+        both = pairwise(np.logical_and, accepted, p_accepted)
+        rate = self._rates(both, steps(obs.gyro_angle, p_angle), pairwise(np.logical_and, obs.gyro_valid, p_valid))
         self.rejected += int(np.count_nonzero(~accepted))
         self._prev = (float(tag[-1]), bool(accepted[-1]), obs.gyro_angle[-1], obs.gyro_valid[-1])
         return Rows47(obs.pull_seq, tag, dt, accepted, rate, stale)
+
+    @staticmethod
+    def _rates(both: np.ndarray, d_angle: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Rates of the rows accepted with their previous one, NaN elsewhere."""
+        if both.all():
+            return body_rates(d_angle, NOMINAL_DT_S, valid)
+        rate = np.full((len(both), 3), np.nan)
+        if both.any():
+            rate[both] = body_rates(d_angle[both], NOMINAL_DT_S, valid[both])
+        return rate
 
     @staticmethod
     def samples(rows: Rows47) -> np.ndarray:

@@ -122,12 +122,17 @@ class ImuUnwrapper:
         return counts
 
 
+def pairwise(op: np.ufunc, x: np.ndarray, before) -> np.ndarray:
+    """op(x[i], x[i - 1]) for every row, with x[-1] = before (no concatenation)."""
+    out = np.empty_like(x)
+    out[0] = op(x[0], before)
+    op(x[1:], x[:-1], out=out[1:])
+    return out
+
+
 def steps(x: np.ndarray, before) -> np.ndarray:
     """x[i] - x[i - 1], with x[-1] = before."""
-    out = np.empty_like(x)
-    out[0] = x[0] - before
-    np.subtract(x[1:], x[:-1], out=out[1:])
-    return out
+    return pairwise(np.subtract, x, before)
 
 
 class MessageCounter:

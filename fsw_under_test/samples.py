@@ -10,7 +10,7 @@ import numpy as np
 
 from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude.gyro_rates import GyroCalibration, body_increments
-from fsw_under_test.imu import Observations
+from fsw_under_test.imu import Observations, pairwise, steps
 from icd.bulk import empty
 from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID, FswSample
 
@@ -32,30 +32,37 @@ class CountRates:
 
     def rates(self, obs: Observations) -> tuple[np.ndarray, np.ndarray]:
         """Body rates (n, 3) and IMU-clock dt (n,) of the pulls; NaN where stale or first."""
-        rates, dts = np.full((len(obs), 3), np.nan), np.full(len(obs), np.nan)
-        rows = np.nonzero(obs.is_new)[0]
+        rows = np.flatnonzero(obs.is_new)
+        every = len(rows) == len(obs)            # the usual second: no stale pull
+        time, angle, valid = (obs.imu_time, obs.gyro_angle, obs.gyro_valid) if every else \
+            (obs.imu_time[rows], obs.gyro_angle[rows], obs.gyro_valid[rows])
+        if self._last is None and len(rows):     # the run's first message has no rate
+            self._last, every = (time[0], angle[0], valid[0]), False
+            rows, time, angle, valid = rows[1:], time[1:], angle[1:], valid[1:]
         if not len(rows):
-            return rates, dts
-        time, angle, valid = obs.imu_time[rows], obs.gyro_angle[rows], obs.gyro_valid[rows]
-        if self._last is None:                   # the run's first message has no rate
-            self._last, rows = (time[0], angle[0], valid[0]), rows[1:]
-            time, angle, valid = time[1:], angle[1:], valid[1:]
+            return np.full((len(obs), 3), np.nan), np.full(len(obs), np.nan)
         t0, a0, v0 = self._last
-        self._last = (time[-1], angle[-1], valid[-1]) if len(rows) else self._last
-        if len(rows):
-            dts[rows] = time - np.concatenate([[t0], time[:-1]])
-            rates[rows] = body_rates(angle - np.concatenate([a0[None], angle[:-1]]), dts[rows],
-                                     valid & np.concatenate([v0[None], valid[:-1]]))
+        self._last = (time[-1], angle[-1], valid[-1])
+        dt = steps(time, t0)
+        rate = body_rates(steps(angle, a0), dt, pairwise(np.logical_and, valid, v0))
+        if every:
+            return rate, dt
+        rates, dts = np.full((len(obs), 3), np.nan), np.full(len(obs), np.nan)
+        rates[rows], dts[rows] = rate, dt
         return rates, dts
 
 
 def count_based_samples(obs: Observations, rates: np.ndarray, dts: np.ndarray, tags: np.ndarray) -> np.ndarray:
     """FswSample records of the 50 Hz path: every pull tagged, rate where one was computed."""
-    rated = ~np.isnan(rates[:, 0])
-    flags = np.where(obs.is_new, SAMPLE_NEW, SAMPLE_STALE) | SAMPLE_TAG_VALID \
-        | np.where(obs.n_skipped > 0, SAMPLE_SKIPPED, 0) | np.where(rated, SAMPLE_RATE_VALID, 0)
-    return sample_records(obs.pull_seq, flags, np.minimum(obs.n_skipped, U8_MAX), tags,
-                          np.where(rated, dts, np.nan), rates)
+    rated = rates[:, 0] == rates[:, 0]           # not NaN
+    flags = np.where(obs.is_new, SAMPLE_NEW | SAMPLE_TAG_VALID, SAMPLE_STALE | SAMPLE_TAG_VALID)
+    flags |= rated * SAMPLE_RATE_VALID
+    skipped = obs.n_skipped
+    if np.maximum.reduce(skipped, initial=0):
+        flags |= (skipped > 0) * SAMPLE_SKIPPED
+        skipped = np.minimum(skipped, U8_MAX)
+    return sample_records(obs.pull_seq, flags, skipped, tags, dts if rated.all() else np.where(rated, dts, np.nan),
+                          rates)
 
 
 def sample_records(pull_seq, flags, n_skipped, time_tag, dt, rate) -> np.ndarray:

@@ -24,7 +24,7 @@ from fsw_under_test.attitude.mekf import Mekf
 from fsw_under_test.attitude.params import EstimatorParams
 from fsw_under_test.attitude.timeline import ImuSamples, Intervals, Timeline, build_intervals
 from fsw_under_test.attitude.tracker_meas import Measurements
-from fsw_under_test.attitude.tracker_only import RATE_WINDOW_S, WINDOW_TOLERANCE_S, tracker_rate
+from fsw_under_test.attitude.tracker_only import RATE_WINDOW_S, WINDOW_TOLERANCE_S, rate_slope
 
 PROCESS_NOISE_FACTOR = 10.0
 
@@ -47,7 +47,7 @@ class Build47Estimator(AttitudeEstimator):
         bad = ~iv.good
         if samples.rejected.any():
             rejected_at = samples.met[samples.rejected]
-            bad |= np.isin(iv.start, rejected_at) | np.isin(iv.end, rejected_at)
+            bad |= _is_in(iv.start, rejected_at) | _is_in(iv.end, rejected_at)
         bad = np.flatnonzero(bad)
         if not len(bad):
             return iv
@@ -73,12 +73,10 @@ class Build47Estimator(AttitudeEstimator):
         last = len(t) - 1 - np.argmax(before[:, ::-1], axis=1)
         window = before & (history.name[None, :] == history.name[last][:, None]) \
             & (t[None, :] > (t[last] - RATE_WINDOW_S - WINDOW_TOLERANCE_S)[:, None])
-        windows, which = np.unique(window, axis=0, return_inverse=True)
-        for j, rows in enumerate(windows):
-            fit = tracker_rate(history.take(rows))
-            if fit is not None:
-                at = which.ravel() == j
-                rate[at] = fit
+        for at in _same_rows(window):            # one fit per distinct window
+            rows = window[at[0]]
+            if np.count_nonzero(rows) >= 2:
+                rate[at] = rate_slope(t[rows], history.q[rows])
                 cov[at] = history.r[np.flatnonzero(rows)[-1]] / float(np.sum((t[rows] - t[rows].mean()) ** 2))
         return rate, cov
 
@@ -98,3 +96,16 @@ class Build47Estimator(AttitudeEstimator):
 
     def _imu_good(self, intervals: Intervals) -> bool:
         return bool(intervals.good.any())        # no tracker-only mode in Build 4.7
+
+
+def _same_rows(rows: np.ndarray) -> list[list[int]]:
+    """Indices of equal rows of a bool matrix, grouped (np.unique(axis=0) costs ~100 us)."""
+    groups: dict[bytes, list[int]] = {}
+    for i, key in enumerate(np.packbits(rows, axis=1)):
+        groups.setdefault(key.tobytes(), []).append(i)
+    return list(groups.values())
+
+
+def _is_in(x: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """np.isin for a handful of values (a comparison table: np.isin sorts)."""
+    return (x[:, None] == values[None, :]).any(axis=1)

@@ -76,7 +76,7 @@ def solver(cal: GyroCalibration, mask: np.ndarray | int) -> tuple[np.ndarray, np
 def body_increments(d_angle: np.ndarray, valid: np.ndarray, cal: GyroCalibration) -> np.ndarray:
     """(n, 3) body-frame angle increments from gyro increments (n, 4) using the gyros valid (n, 4);
     NaN rows where fewer than 3 are valid."""
-    d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(valid).astype(bool)
+    d_angle, valid = np.atleast_2d(d_angle), np.atleast_2d(np.asarray(valid, bool))
     angles = cal.axis_angles(d_angle)
     if valid.all():                                       # the usual case: every gyro, all second
         return angles @ solver(cal, ALL_GYROS)[0].T

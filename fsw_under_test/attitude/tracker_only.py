@@ -29,10 +29,13 @@ def rate_window(m: Measurements, last: int) -> np.ndarray:
 
 def tracker_rate(m: Measurements) -> np.ndarray | None:
     """Body rate from >= 2 measurements of one tracker (time order), None if fewer."""
-    if len(m) < 2:
-        return None
-    t = m.epoch - m.epoch[-1]
-    rv = quat.as_rotvec_rows(quat.mul_rows(quat.conj_rows(m.q[-1]), m.q))
+    return rate_slope(m.epoch, m.q) if len(m) >= 2 else None
+
+
+def rate_slope(epoch: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Least-squares slope of the rotation vectors of q (n >= 2, time order) relative to the last."""
+    t = epoch - epoch[-1]
+    rv = quat.as_rotvec_rows(quat.mul_rows(quat.conj_rows(q[-1]), q))
     tc = t - t.mean()
     return (tc @ (rv - rv.mean(axis=0))) / (tc @ tc)
 

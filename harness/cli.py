@@ -25,7 +25,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hil", description="IMU interface timing HIL bench")
     sub = parser.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a profile against an FSW")
-    r.add_argument("profile", type=Path)
+    r.add_argument("profile", type=Path, help="a profile TOML file, or the name of a shipped profile (paper_burst)")
     r.add_argument("--fsw", default="build49",
                    help="build47 | build49 | ours | external (default build49)")
     r.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
@@ -49,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _montecarlo_parser(sub) -> None:
     m = sub.add_parser("montecarlo", help="run a profile over N seeds (devices from its [dispersions])")
-    m.add_argument("profile", type=Path)
+    m.add_argument("profile", type=Path, help="a profile TOML file, or the name of a shipped profile")
     m.add_argument("--fsw", default="build49", help="build47 | build49 | ours | external (default build49)")
     m.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
     m.add_argument("--seeds", type=_count, required=True, help="number of seeds")

@@ -1,6 +1,7 @@
 """Test profiles: TOML data, validated here. Errors name the file and the field."""
 from __future__ import annotations
 
+import importlib.resources
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -192,8 +193,30 @@ def parse_profile(text: str, path: str = "<string>") -> Profile:
                            + (f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else "")) from None
 
 
-def load_profile(path: str | Path) -> Profile:
-    path = Path(path)
+def shipped_profiles() -> dict[str, Path]:
+    """The profiles installed with the bench (profiles/ of the repository), by name."""
+    folder = importlib.resources.files("harness") / "profiles"
+    if not folder.is_dir():
+        return {}
+    return {Path(item.name).stem: Path(str(item)) for item in folder.iterdir() if item.name.endswith(".toml")}
+
+
+def resolve_profile(path_or_name: str | Path) -> Path:
+    """A path as given if it exists; otherwise a bare name (with or without .toml) of a shipped profile."""
+    path = Path(path_or_name)
+    if path.exists() or path.parent != Path("."):
+        return path
+    shipped = shipped_profiles()
+    name = path.stem if path.suffix == ".toml" else path.name
+    if name in shipped:
+        return shipped[name]
+    raise ProfileError(f"{path}: no such file, and no shipped profile of that name "
+                       f"(shipped: {', '.join(sorted(shipped)) or 'none'})")
+
+
+def load_profile(path_or_name: str | Path) -> Profile:
+    """A profile from a TOML file, or a shipped profile by name (`paper_burst`)."""
+    path = resolve_profile(path_or_name)
     try:
         text = path.read_text()
     except OSError as err:

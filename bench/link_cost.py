@@ -1,6 +1,6 @@
 """CPU per simulated second of the serial link's framing and I/O, on each side (ms of CPU per s).
 
-    python bench/link_cost.py [--seconds 1000] [--profile paper_burst] [--window 4]
+    python bench/link_cost.py [--seconds 1000] [--profile paper_burst] [--window 4] [--repeat 3]
 
 1. In process, on a scenario's real downlink and a canned uplink of the same shape
    (100 FSW_SAMPLE, FSW_SECOND, FSW_ATTITUDE, FSW_ATT_COV, ACK per second): the harness's encode of
@@ -10,7 +10,7 @@
    seconds in flight, non-blocking writes, frame split + feed_indexed, ACK counting); the child
    is `fsw_under_test.runtime.serve` around a stub FSW with a canned report, so its CPU is the
    runtime's link path alone (decode, bookkeeping, publish, reads and writes).
-Prints figures; asserts nothing.
+Each figure is the best of several runs (the machine may be shared). Prints figures; asserts nothing.
 """
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def downlink(profile: str, seconds: int) -> list[tuple[list[int], list[bytes]]]:
 def uplink(second: int) -> tuple[list[int], list[bytes]]:
     """A canned uplink of the FSW's shape for one second."""
     stub = StubFsw()
-    samples = crc_fill(stub._samples.copy())
+    samples = stub._samples.copy()
     samples["pull_seq"] = np.arange(100) + 100 * second
     tail = [FswSecond(second, 100, 1, 0, 0, 0, 0, 0, 0.0, 0.0), stub._attitude, stub._cov, Ack(second)]
     crc_fill(samples)
@@ -167,6 +167,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=int, default=1000)
     parser.add_argument("--profile", default="paper_burst")
     parser.add_argument("--window", type=int, default=4, help="seconds in flight beyond the last ACK")
+    parser.add_argument("--repeat", type=int, default=3, help="pty pair runs (the best of them is printed)")
     parser.add_argument("--fsw-peer", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.fsw_peer:
@@ -175,8 +176,9 @@ def main() -> None:
     print(f"serial link, {args.profile}, {args.seconds} s: ms of CPU per simulated second")
     for label, ms in framing_costs(down).items():
         print(f"  in process  {label:40s} {ms:7.4f}")
-    for label, ms in pair_costs(down, args.window).items():
-        print(f"  pty pair    {label:40s} {ms:7.4f}")
+    pairs = [pair_costs(down, args.window) for _ in range(args.repeat)]
+    for label in pairs[0]:
+        print(f"  pty pair    {label:40s} {min(p[label] for p in pairs):7.4f}")
 
 
 if __name__ == "__main__":

@@ -2,11 +2,11 @@
 dropped, sequence gaps counted as lost frames, pulls whose embedded S-SIRU CRC fails counted."""
 from __future__ import annotations
 
-import binascii
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from icd import crc
 from icd.bulk import decode_records, message_dtype
 from icd.messages import ImuMessage, ImuPull
 
@@ -38,8 +38,7 @@ class LinkBook:
             gaps[0] = 0                          # the first pull seen starts the count
         self.lost += int(gaps.sum())
         self.last_pull_seq = int(max(highest[-1], seq[-1]))
-        crc = np.array([binascii.crc_hqx(m[IMU_BODY], 0xFFFF) for m in messages], np.uint16)
-        good = crc == pulls["imu"]["crc"]
+        good = crc.rows(pulls.view(np.uint8).reshape(len(pulls), -1)[:, IMU_BODY]) == pulls["imu"]["crc"]
         self.embedded_corrupt += int(np.count_nonzero(fresh & ~good))
         return pulls[fresh & good]
 

@@ -2,8 +2,9 @@
 
 Hello + Ack(READY), then per major frame: pulls and tracker messages in, Sync(n) out as the
 second's FswSamples, FswSecond(n), the build's extra messages (the 1 Hz attitude task's
-FswAttitude and FswAttitudeCov) and Ack(n), all in one send; Stop(n) -> Ack(n), exit 0. The
-link may deliver several seconds at once: each is processed, in order, at its Sync. The runtime
+FswAttitude and FswAttitudeCov) and Ack(n); Stop(n) -> Ack(n), exit 0. The link may deliver
+several seconds at once: each is processed, in order, at its Sync, and the uplink of all of them
+goes out in one send, in order (the harness attributes uplink to the oldest open second). The runtime
 also does the link bookkeeping every build shares (fsw_under_test.link). A link silent for
 SILENCE_LIMIT_S ends the process with a non-zero status.
 """
@@ -22,6 +23,7 @@ import numpy as np
 
 from fsw_under_test.link import LinkBook
 from icd.bulk import crc_fill, decode_records, encode_records
+from icd.framing import Received
 from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, FswSecond, Hello, ImuPull, Message,
                           Stop, Sync, TrackerMessage)
 from icd.transport import Endpoint, open_endpoint_from_env
@@ -70,13 +72,17 @@ def fsw_params(env=os.environ) -> dict:
 
 
 class Runtime:
-    """Collects each major frame's messages, hands them to the FSW at Sync and publishes its report."""
+    """Collects each major frame's messages, hands them to the FSW at Sync and publishes its report.
+    The uplink of every second one delivery completes goes out in one send, in order."""
 
     def __init__(self, fsw: FlightSoftware, endpoint: Endpoint):
         self.fsw, self.endpoint = fsw, endpoint
         self.book = LinkBook()
         self._pulls: list[bytes] = []
-        self._trackers: list[tuple[int, bytes]] = []
+        self._trackers: list[bytes] = []
+        self._tracker_ids: list[int] = []
+        self._up_ids: list[int] = []             # uplink queued until the delivery is handled
+        self._up: list[bytes] = []
 
     def start(self) -> None:
         self.endpoint.send_many([Hello.CAN_ID, Ack.CAN_ID],
@@ -84,15 +90,33 @@ class Runtime:
 
     def handle_many(self, received: Sequence[tuple[int, bytes]]) -> bool:
         """Process checked messages (CAN id, bytes) in order; True when the run is over (Stop)."""
-        for can_id, data in received:
+        ids = np.fromiter((can_id for can_id, _ in received), np.intp, len(received))
+        return self.handle_batch(Received(np.zeros(len(ids), np.intp), ids, [data for _, data in received]))
+
+    def handle_batch(self, batch: Received) -> bool:
+        """handle_many on a decoder's Received; what it completes is sent once, at the end."""
+        try:
+            return self._handle(batch.can_id, batch.messages)
+        finally:
+            if self._up:
+                self.endpoint.send_many(self._up_ids, self._up)
+                self._up_ids, self._up = [], []
+
+    def _handle(self, ids: np.ndarray, messages: list[bytes]) -> bool:
+        """In order: pulls and tracker messages kept, each Sync closes a second, Stop ends the run
+        (a plain loop: ~30 ns a message, cheaper than numpy's calls at a second's ~110)."""
+        pulls, trackers, tracker_ids = self._pulls, self._trackers, self._tracker_ids
+        for can_id, data in zip(ids.tolist(), messages):
             if can_id == ImuPull.CAN_ID:
-                self._pulls.append(data)
+                pulls.append(data)
             elif can_id in TRACKER_IDS:
-                self._trackers.append((can_id, data))
+                trackers.append(data)
+                tracker_ids.append(can_id)
             elif can_id == Sync.CAN_ID:
                 self._second(Sync.decode(data).second)
+                pulls, trackers, tracker_ids = self._pulls, self._trackers, self._tracker_ids
             elif can_id == Stop.CAN_ID:
-                self.endpoint.send_many([Ack.CAN_ID], [Ack(Stop.decode(data).second).encode()])
+                self._queue([Ack.CAN_ID], [Ack(Stop.decode(data).second).encode()])
                 return True
         return False
 
@@ -102,21 +126,25 @@ class Runtime:
     def _inputs(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """The collected frame's pulls, tracker messages and tracker names, bookkept."""
         pulls = self.book.pulls(self._pulls)
-        ids = [can_id for can_id, _ in self._trackers]
-        trackers = decode_records(TrackerMessage, [data for _, data in self._trackers])
+        ids = self._tracker_ids
+        trackers = decode_records(TrackerMessage, self._trackers)
         keep = self.book.trackers(ids, trackers["seq"].tolist())
-        self._pulls, self._trackers = [], []
+        self._pulls, self._trackers, self._tracker_ids = [], [], []
         return pulls, trackers[np.array(keep, bool)], [TRACKER_BY_ID[i] for i, k in zip(ids, keep) if k]
 
     def _publish(self, second: int, report: SecondReport) -> None:
-        """The second's whole uplink in one send: samples, FswSecond, extras, Ack."""
+        """Queue the second's whole uplink: samples, FswSecond, extras, Ack."""
         status = FswSecond(second=second, messages=min(max(report.messages, 0), 255), status=report.status,
                            stale=report.stale, skipped=report.skipped, rejected=report.rejected,
                            frames_corrupted=self.endpoint.corrupted + self.book.embedded_corrupt,
                            frames_lost=self.book.lost, drift_ppm=report.drift_ppm, drift_period=report.drift_period)
         tail = [status, *report.extra, Ack(second)]
-        self.endpoint.send_many([FswSample.CAN_ID] * len(report.samples) + [m.CAN_ID for m in tail],
-                                encode_records(crc_fill(report.samples)) + [m.encode() for m in tail])
+        self._queue([FswSample.CAN_ID] * len(report.samples) + [m.CAN_ID for m in tail],
+                    encode_records(crc_fill(report.samples)) + [m.encode() for m in tail])
+
+    def _queue(self, ids: list[int], messages: list[bytes]) -> None:
+        self._up_ids += ids
+        self._up += messages
 
 
 def serve(fsw: FlightSoftware, endpoint: Endpoint | None = None) -> int:
@@ -129,14 +157,14 @@ def serve(fsw: FlightSoftware, endpoint: Endpoint | None = None) -> int:
     last_heard = time.monotonic()
     try:
         while True:
-            received = endpoint.recv_many(min(POLL_S, silence_limit))
+            received = endpoint.recv_batch(min(POLL_S, silence_limit))
             now = time.monotonic()
-            if received:
+            if len(received):
                 last_heard = now
             elif now - last_heard > silence_limit:
                 print(f"{fsw.name}: link silent for {silence_limit:g} s, giving up", file=sys.stderr)
                 return 2
-            if runtime.handle_many(received):
+            if runtime.handle_batch(received):
                 return 0
     finally:
         endpoint.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass, fields
+from operator import attrgetter
 from typing import ClassVar
 
 # FSW_ATTITUDE status (bits: 4 IMU good, 2 tracker valid, 1 tracker used) and flags
@@ -59,6 +60,17 @@ def crc16(data: bytes) -> int:
     return binascii.crc_hqx(data, 0xFFFF)
 
 
+_CRC = struct.Struct("<H")
+
+
+def _field_slices(values: tuple[Field, ...]):
+    """(start, end) of each field's values in the unpacked tuple; end None for a single value."""
+    at = 0
+    for f in values:
+        yield at, (at + f.count if f.count > 1 else None)
+        at += f.count
+
+
 @dataclass(frozen=True)
 class Field:
     """One field of a layout: struct code, repeat count, physical scale and unit (for the DBC)."""
@@ -83,7 +95,12 @@ class Message:
         if "LAYOUT" in cls.__dict__:
             codes = "".join(f.code if f.code.endswith(("s", "x")) else f.code * f.count for f in cls.LAYOUT)
             cls._struct = struct.Struct("<" + codes + "H")
+            cls._body = struct.Struct("<" + codes)
             cls._values = tuple(f for f in cls.LAYOUT if f.code != "x")
+            getter = attrgetter(*(f.name for f in cls._values))
+            cls._getter = getter if len(cls._values) > 1 else staticmethod(lambda m: (getter(m),))
+            cls._array_at = tuple(i for i, f in reversed(list(enumerate(cls._values))) if f.count > 1)
+            cls._slices = tuple(_field_slices(cls._values))
 
     @classmethod
     def size(cls) -> int:
@@ -91,15 +108,13 @@ class Message:
         return cls._struct.size
 
     def encode(self) -> bytes:
-        flat: list = []
-        for f in self._values:
-            value = getattr(self, f.name)
-            if f.count > 1:
-                flat.extend(value)
-            else:
-                flat.append(value)
-        body = self._struct.pack(*flat, 0)[:-2]
-        return body + struct.pack("<H", crc16(body))
+        values = self._getter(self)
+        if self._array_at:                     # array fields spliced in place, last first
+            values = list(values)
+            for i in self._array_at:
+                values[i:i + 1] = values[i]
+        body = self._body.pack(*values)
+        return body + _CRC.pack(crc16(body))
 
     @classmethod
     def decode(cls, data: bytes):
@@ -108,15 +123,8 @@ class Message:
         crc = int.from_bytes(data[-2:], "little")
         if crc16(data[:-2]) != crc:
             raise CorruptMessage(f"{cls.NAME}: CRC {crc:#06x} != {crc16(data[:-2]):#06x}")
-        flat = cls._struct.unpack(data)[:-1]
-        values, i = [], 0
-        for f in cls._values:
-            if f.count > 1:
-                values.append(tuple(flat[i:i + f.count]))
-            else:
-                values.append(flat[i])
-            i += f.count
-        return cls(*values)
+        flat = cls._struct.unpack(data)
+        return cls(*[flat[at] if array is None else flat[at:array] for at, array in cls._slices])
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -25,13 +25,15 @@ class SerialFraming(Framing):
     kind = "serial"
 
     def __init__(self) -> None:
-        self._heads = LinkChecks.get().heads     # per known id: header bytes, CRC register after them
+        checks = LinkChecks.get()        # per id: header bytes, CRC register after them
+        self._head, self._register = checks.head, checks.register
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        frames, heads, pack = [], self._heads, U16.pack
+        """A plain loop over the C calls (crc_hqx, COBS): measured faster than map() chains and
+        than a numpy COBS at a second's ~100 frames. The link CRC runs on from the header's register."""
+        frames, head, register, pack = [], self._head, self._register, U16.pack
         for can_id, message in zip(can_ids, messages):
-            head, register = heads.get(can_id) or (pack(can_id), crc_hqx(pack(can_id), INIT))
-            frames.append(cobs_encode(head + message + pack(crc_hqx(message, register))) + SERIAL_DELIMITER)
+            frames.append(cobs_encode(head[can_id] + message + pack(crc_hqx(message, register[can_id]))) + SERIAL_DELIMITER)
         return [-1] * len(frames), frames, [1] * len(frames)
 
     def decoder(self) -> SerialDecoder:

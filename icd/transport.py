@@ -20,9 +20,10 @@ from collections.abc import Collection, Mapping, Sequence
 
 import can
 import serial
+from serial.urlhandler import protocol_socket as serial_socket
 from can.interfaces.udp_multicast.utils import unpack_message
 
-from .framing import Frame, Framing, make_framing
+from .framing import Frame, Framing, Received, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
 from .udp_filter import attach_id_filter
 
@@ -125,6 +126,9 @@ def open_pty_pair() -> tuple[PtyPort, str]:
     return PtyPort(master, slave), os.ttyname(slave)
 
 
+_PLAIN_FD_PORTS = (serial.Serial, serial_socket.Serial, PtyPort)    # read/write are os.read/os.write on fileno()
+
+
 def _disable_nagle(fd: int) -> None:
     """socket:// leaves Nagle on, which stalls a lockstep exchange of small frames by ~40 ms."""
     if not stat.S_ISSOCK(os.fstat(fd).st_mode):
@@ -143,7 +147,10 @@ class SerialTransport(Transport):
 
     nonblocking=True (the harness): send_many never blocks; what the OS does not take yet waits in
     `pending` and goes out during later send_many/recv_many calls, which also read. A peer that
-    blocks writing to us while we block writing to it cannot then deadlock the link."""
+    blocks writing to us while we block writing to it cannot then deadlock the link.
+    Otherwise (the FSW) send_many blocks until the OS took everything; ports whose reads and writes
+    are plain fd I/O (a pyserial device or socket://, a PtyPort) are read and written with os calls,
+    without pyserial's per-call selects and timeouts; any other port through its own read/write."""
 
     def __init__(self, port, nonblocking: bool = False):
         self.port = port
@@ -157,6 +164,7 @@ class SerialTransport(Transport):
         self._nonblocking = nonblocking and self._fd is not None
         if self._nonblocking:
             os.set_blocking(self._fd, False)
+        self._os_io = self._fd is not None and type(port) in _PLAIN_FD_PORTS
         self._out = bytearray()
 
     @property
@@ -165,11 +173,22 @@ class SerialTransport(Transport):
 
     def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None:
         data = b"".join(datas)
-        if not self._nonblocking:
+        if self._nonblocking:
+            self._out += data
+            self._write_some()
+        elif self._os_io:
+            self._write_all(data)
+        else:
             self.port.write(data)
-            return
-        self._out += data
-        self._write_some()
+
+    def _write_all(self, data: bytes) -> None:
+        """Blocking: pyserial opens its fds non-blocking, so wait for room whenever it runs out."""
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self._fd, view):]
+            except BlockingIOError:
+                select.select([], [self._fd], [])
 
     def _write_some(self) -> None:
         while self._out:
@@ -197,7 +216,7 @@ class SerialTransport(Transport):
 
     def _read(self) -> bytes:
         try:
-            return os.read(self._fd, READ_BLOCK) if self._nonblocking else self.port.read(READ_BLOCK)
+            return os.read(self._fd, READ_BLOCK) if self._nonblocking or self._os_io else self.port.read(READ_BLOCK)
         except BlockingIOError:
             return b""
         except OSError:           # EIO: nobody holds the pty slave open any more
@@ -393,6 +412,11 @@ class Endpoint:
         """(CAN id, encoded message) of every checked message received within timeout."""
         ids, datas = self.transport.recv_many(timeout)
         return self.decoder.feed_many(ids, datas) if datas else []
+
+    def recv_batch(self, timeout: float) -> Received:
+        """recv_many as a Received (arrays of frame index and CAN id, the messages)."""
+        ids, datas = self.transport.recv_many(timeout)
+        return self.decoder.feed_batch(ids, datas) if datas else Received.of([])
 
     def recv_with_frames(self, timeout: float) -> list[tuple[Frame, list[Message]]]:
         return [(f, self.decoder.feed(f)) for f in self.transport.recv(timeout)]

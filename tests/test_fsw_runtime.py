@@ -152,9 +152,10 @@ class RecordingEndpoint:
         self.sends.append(list(zip(can_ids, messages)))
 
 
-def test_runtime_one_send_per_second_whatever_the_delivery():
-    """A second split over two deliveries, two seconds in one: each second's whole uplink
-    (samples, FSW_SECOND, FSW_ATTITUDE, FSW_ATT_COV, ACK) goes out in one send, in order."""
+def test_runtime_one_send_per_delivery_whatever_the_split():
+    """Seconds split over deliveries, two seconds completed by one: the uplink of every second a
+    delivery completes (samples, FSW_SECOND, FSW_ATTITUDE, FSW_ATT_COV, ACK each) goes out in one
+    send, second after second."""
     from fsw_under_test.build49 import Build49
     from fsw_under_test.runtime import Runtime
     endpoint = RecordingEndpoint()
@@ -163,13 +164,47 @@ def test_runtime_one_send_per_second_whatever_the_delivery():
               [imu_pull(seq, 300 + s + 0.01 * (seq % 100 + 1)) for seq in range(100 * s, 100 * s + 100)] + [Sync(300 + s)]]
     assert not runtime.handle_many(stream[:50])
     assert endpoint.sends == []
-    assert not runtime.handle_many(stream[50:250])                 # second 300 ends here, 301 begins
-    assert not runtime.handle_many(stream[250:])                   # the rest of 301, all of 302
+    assert not runtime.handle_many(stream[50:250])                 # the rest of 300, all of 301, 302 begins
+    assert not runtime.handle_many(stream[250:])                   # the rest of 302
     assert runtime.handle_many([(Stop.CAN_ID, Stop(302).encode())])
-    assert len(endpoint.sends) == 4                                # three seconds, then the Stop's Ack
-    for second, sent in zip((300, 301, 302), endpoint.sends):
+    assert [len(sent) for sent in endpoint.sends] == [208, 104, 1]   # 300 and 301; 302; the Stop's Ack
+    per_second = [endpoint.sends[0][:104], endpoint.sends[0][104:], endpoint.sends[1]]
+    for second, sent in zip((300, 301, 302), per_second):
         ids = [can_id for can_id, _ in sent]
         assert ids == [FswSample.CAN_ID] * 100 + [FswSecond.CAN_ID, FswAttitude.CAN_ID, FswAttitudeCov.CAN_ID, Ack.CAN_ID]
         assert Ack.decode(sent[-1][1]) == Ack(second) and FswSecond.decode(sent[-4][1]).second == second
         assert [FswSample.decode(m).pull_seq for _, m in sent[:100]] == list(range(100 * (second - 300), 100 * (second - 299)))
-    assert endpoint.sends[3] == [(Ack.CAN_ID, Ack(302).encode())]
+    assert endpoint.sends[2] == [(Ack.CAN_ID, Ack(302).encode())]
+
+
+def test_runtime_batches_are_the_message_by_message_runtime():
+    """Deliveries cut anywhere, trackers on both ids, duplicates, a Stop mid-delivery: the uplink,
+    concatenated, is what one delivery per message gives (that is, the order of the old runtime)."""
+    from fsw_under_test.build49 import Build49
+    from fsw_under_test.runtime import Runtime
+    stream = []
+    for s in range(4):
+        for seq in range(100 * s, 100 * s + 100):
+            stream.append(imu_pull(seq, 400 + s + 0.01 * (seq % 100 + 1)))
+            if seq % 10 == 3:
+                name = "ast1" if seq % 20 == 3 else "ast2"
+                stream.append((TrackerMessage(seq // 10 % 256, 1, 400.5 + s, (0, 0, 0, 1 << 30), (1, 1, 1)),
+                               TRACKER_CAN_IDS[name]))
+            if seq in (150, 151):
+                stream.append(stream[-1])
+        stream.append(Sync(400 + s))
+    stream += [Stop(403), Sync(404)]                 # nothing after Stop is handled
+    pairs = [(m[1], m[0].encode()) if isinstance(m, tuple) else (m.CAN_ID, m.encode()) for m in stream]
+    uplinks = []
+    for cuts in ([1] * len(pairs), [37, 250, 3, 500], [len(pairs)]):
+        endpoint, at, done = RecordingEndpoint(), 0, False
+        runtime = Runtime(Build49(), endpoint)
+        for size in cuts:
+            done = runtime.handle_many(pairs[at:at + size]) or done
+            at += size
+            if done:
+                break
+        assert done
+        uplinks.append([item for sent in endpoint.sends for item in sent])
+    assert uplinks[0] == uplinks[1] == uplinks[2]
+    assert [Ack.decode(m).second for i, m in uplinks[0] if i == Ack.CAN_ID] == [400, 401, 402, 403, 403]

@@ -21,7 +21,8 @@ import numpy as np
 
 from fsw_under_test.attitude import mat3, quat
 from fsw_under_test.attitude.increments import Increments
-from fsw_under_test.attitude.mat3 import Mat, add, mul, mul_t, scaled, sub, sym_mul_t, t_mul
+from fsw_under_test.attitude.mat3 import (Mat, add, add_mul_t, add_scaled, mul, mul_add, mul_add_t, scaled, sub,
+                                          sub_mul, sym_add_mul_t, sym_mul_t, t_mul)
 
 DEG_H = math.pi / 180.0 / 3600.0   # deg/h -> rad/s
 
@@ -111,10 +112,10 @@ class Mekf:
         g = (-dt, -dt * hz, -dt * -hy, -dt * -hz, -dt, -dt * hx, -dt * hy, -dt * -hx, -dt)
         a, b, d = self.cov
         c11, c12, c22 = self.noise.coefficients(dt)
-        m = add(mul(f, b), mul(g, d))                 # Phi P Phi^T + Q, block by block
-        n = add(mul(f, a), mul_t(g, b))
-        self.cov = Blocks(sym_mul_t(n, f, m, g, scaled(c11, shape)), add(m, scaled(c12, shape)),
-                          add(d, scaled(c22, shape)))
+        m = mul_add(f, b, g, d)                       # Phi P Phi^T + Q, block by block
+        n = mul_add_t(f, a, g, b)
+        self.cov = Blocks(sym_mul_t(n, f, m, g, scaled(c11, shape)), add_scaled(m, c12, shape),
+                          add_scaled(d, c22, shape))
         self.met += dt
 
     def innovation(self, q_meas: quat.Quat, r: Mat) -> Innovation:
@@ -135,7 +136,7 @@ class Mekf:
         k1, k2 = mul(a, inn.s_inv), t_mul(b, inn.s_inv)
         e = sub(mat3.EYE, k1)
         ea, eb = mul(e, a), mul(e, b)                                   # (I - K H) P = [[ea, eb], [u, v]]
-        u, v = sub(mat3.transposed(b), mul(k2, a)), sub(d, mul(k2, b))
+        u, v = sub_mul(mat3.transposed(b), k2, a), sub_mul(d, k2, b)
         k1r, k2r = mul(k1, inn.r), mul(k2, inn.r)
-        self.cov = Blocks(sym_mul_t(ea, e, k1r, k1, mat3.ZERO), add(eb, mul_t(sub(k1r, ea), k2)),
-                          sym_mul_t(sub(k2r, u), k2, mat3.ZERO, mat3.ZERO, v))
+        self.cov = Blocks(sym_mul_t(ea, e, k1r, k1, mat3.ZERO), add_mul_t(eb, sub(k1r, ea), k2),
+                          sym_add_mul_t(v, sub(k2r, u), k2))

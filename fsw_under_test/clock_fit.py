@@ -93,9 +93,18 @@ def _pushed_values(delta, lo, hi, lam: float, pushed: np.ndarray) -> np.ndarray:
     return lam * (delta[pushed] - lo[pushed]) + np.log(-np.expm1(-lam * (hi[pushed] - lo[pushed])))
 
 
+def _log1mexp(z: np.ndarray) -> np.ndarray:
+    """log(-expm1(z)) in place (z < 0)."""
+    np.expm1(z, out=z)
+    np.negative(z, out=z)
+    return np.log(z, out=z)
+
+
 def bracket_values(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float) -> np.ndarray:
     """Log-likelihood of each bracket (bracket_terms' first part)."""
-    value = np.log(-np.expm1(-lam * (hi - delta)))
+    z = hi - delta
+    z *= -lam                                              # -lam (hi - delta)
+    value = _log1mexp(z)
     pushed = _pushed(delta, lo)
     value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
     return value
@@ -103,24 +112,45 @@ def bracket_values(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float
 
 def bracket_terms(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float):
     """Log-likelihood of each bracket and its first and second derivatives in delta."""
-    z_hi = lam * (hi - delta)
-    m1 = -np.expm1(-z_hi)
-    q = np.exp(-z_hi) / m1                                 # 1 / expm1(z_hi), overflow-free
-    value, d1, d2 = np.log(m1), -lam * q, -lam * lam * q * (1.0 + q)
+    nz = hi - delta
+    nz *= -lam                                             # -z_hi, z_hi = lam (hi - delta)
+    m1 = np.expm1(nz)
+    np.negative(m1, out=m1)
+    q = np.exp(nz, out=nz)
+    q /= m1                                                # 1 / expm1(z_hi), overflow-free
+    d2 = q * (-lam * lam)
+    d2 *= q + 1.0                                          # -lam^2 q (1 + q)
+    value, d1 = np.log(m1, out=m1), -lam * q
     pushed = _pushed(delta, lo)
     value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
     d1[pushed], d2[pushed] = lam, 0.0
     return value, d1, d2
 
 
-def delay_score(delta, lo, hi, lam: float, k: float, s: float) -> tuple[float, float]:
-    """d/dlam and d2/dlam2 of the log-likelihood (with a Gamma prior k log lam - s lam)."""
-    pushed = delta < lo
-    x = np.where(pushed, hi - lo, hi - delta)
-    q = np.exp(-lam * x) / -np.expm1(-lam * x)
-    g = float(np.sum(x * q) - np.sum(np.where(pushed, lo - delta, 0.0))) + k / lam - s
-    h = -float(np.sum(x * x * q * (1.0 + q))) - k / lam ** 2
-    return g, h
+class DelayTerms:
+    """The delay mean's score: d/dlam and d2/dlam2 of the log-likelihood (with a Gamma prior
+    k log lam - s lam); the parts that do not depend on lam computed once per re-estimate."""
+
+    def __init__(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        pushed = delta < lo
+        self.x = np.where(pushed, hi - lo, hi - delta)
+        self.xx = self.x * self.x
+        self.pushed_sum = np.sum(np.where(pushed, lo - delta, 0.0))
+
+    def score(self, lam: float, k: float, s: float) -> tuple[float, float]:
+        x = self.x
+        q = np.exp(-lam * x) / -np.expm1(-lam * x)
+        g = float(np.sum(x * q) - self.pushed_sum) + k / lam - s
+        h = -float(np.sum(self.xx * q * (1.0 + q))) - k / lam ** 2
+        return g, h
+
+
+def _weighted(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """x * w[:, None], one column at a time (broadcasting over 3 columns is ~4x slower)."""
+    out = np.empty_like(x)
+    for j in range(x.shape[1]):
+        np.multiply(x[:, j], w, out=out[:, j])
+    return out
 
 
 class WindowBracketFit:
@@ -203,13 +233,16 @@ class WindowBracketFit:
         u, lo, hi = self.buffer.recent(self._last_met - self.cfg.window_s)
         self._recentre(float(u.max()))
         x = self._design(u)
-        self._newton(x, lo, hi)
-        self._fit_delay(x @ self.beta, lo, hi)
+        delta = self._newton(x, lo, hi)
+        self._fit_delay(delta, lo, hi)
         self._set_margin()
 
     def _design(self, u: np.ndarray) -> np.ndarray:
         v = (u - self.u_ref) / SCALE_S
-        return np.column_stack([np.ones_like(v), v, v * v])
+        x = np.empty((len(v), 3))                # np.column_stack([1, v, v^2]) in three writes
+        x[:, 0], x[:, 1] = 1.0, v
+        np.multiply(v, v, out=x[:, 2])
+        return x
 
     def _recentre(self, u_ref: float) -> None:
         d = (u_ref - self.u_ref) / SCALE_S
@@ -229,35 +262,40 @@ class WindowBracketFit:
         """The objective alone (the line search needs no derivatives)."""
         return float(bracket_values(x @ beta, lo, hi, lam).sum()) - 0.5 * float(info @ beta ** 2)
 
-    def _objective(self, beta, x, lo, hi, lam, info) -> tuple[float, np.ndarray, np.ndarray]:
-        value, d1, d2 = bracket_terms(x @ beta, lo, hi, lam)
+    @staticmethod
+    def _objective(beta, x, lo, hi, lam, info) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """Value, gradient and Hessian, and delta = x beta."""
+        delta = x @ beta
+        value, d1, d2 = bracket_terms(delta, lo, hi, lam)
         f = float(value.sum()) - 0.5 * float(info @ beta ** 2)
         g = x.T @ d1 - info * beta
-        h = (x * d2[:, None]).T @ x - np.diag(info)
-        return f, g, h
+        h = _weighted(x, d2).T @ x - np.diag(info)
+        return f, g, h, delta
 
-    def _newton(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    def _newton(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Fit beta; returns x beta."""
         lam = 1.0 / self.delay_mean_s
         info = self._prior()
         beta = self._feasible(self.beta, x, hi)
-        f, g, h = self._objective(beta, x, lo, hi, lam, info)
+        f, g, h, delta = self._objective(beta, x, lo, hi, lam, info)
         for _ in range(self.cfg.newton_iterations):
             step = -np.linalg.solve(h, g)
             dx = x @ step
-            room = np.where(dx > 0, (hi - x @ beta) / np.where(dx > 0, dx, 1.0), np.inf)
-            alpha = min(1.0, 0.99 * float(room.min()))
+            room = np.where(dx > 0, (hi - delta) / np.where(dx > 0, dx, 1.0), np.inf)
+            alpha, slope = min(1.0, 0.99 * float(room.min())), float(g @ step)
             while alpha > 1e-12:
-                if self._value(beta + alpha * step, x, lo, hi, lam, info) >= f + 1e-4 * alpha * float(g @ step):
+                if self._value(beta + alpha * step, x, lo, hi, lam, info) >= f + 1e-4 * alpha * slope:
                     break
                 alpha *= 0.5
             else:
                 break
             beta = beta + alpha * step
-            f, g, h = self._objective(beta, x, lo, hi, lam, info)
+            f, g, h, delta = self._objective(beta, x, lo, hi, lam, info)
             if float(np.abs(alpha * dx).max()) < 1e-9:
                 break
         self.beta = beta
         self.cov = np.linalg.inv(-h)
+        return delta
 
     @staticmethod
     def _feasible(beta: np.ndarray, x: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -272,8 +310,9 @@ class WindowBracketFit:
         k, s = cfg.delay_prior_count, cfg.delay_prior_count * cfg.delay_prior_mean_s
         lam_min, lam_max = 1.0 / cfg.delay_max_s, 1.0 / cfg.delay_min_s
         lam = 1.0 / self.delay_mean_s
+        terms = DelayTerms(delta, lo, hi)
         for _ in range(cfg.delay_iterations):
-            g, h = delay_score(delta, lo, hi, lam, k, s)
+            g, h = terms.score(lam, k, s)
             new = min(max(lam - g / h, lam / 4), lam * 4, lam_max)
             new = max(new, lam_min)
             if abs(new - lam) < 1e-4 * lam:

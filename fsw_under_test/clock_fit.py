@@ -75,10 +75,12 @@ class ConstraintBuffer:
 
     def add(self, u, lo, hi, met) -> None:
         """One constraint, or arrays of them in order (the oldest overwritten when full)."""
-        at = (self._next + np.arange(np.size(u))) % len(self.u)
+        n = np.size(u)
+        at = slice(self._next, self._next + n) if self._next + n <= len(self.u) else \
+            (self._next + np.arange(n)) % len(self.u)             # a slice unless it wraps
         self.u[at], self.lo[at], self.hi[at], self.met[at] = u, lo, hi, met
-        self._next = (self._next + len(at)) % len(self.u)
-        self.size = min(self.size + len(at), len(self.u))
+        self._next = (self._next + n) % len(self.u)
+        self.size = min(self.size + n, len(self.u))
 
     def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         keep = self.met[:self.size] >= since_met
@@ -189,9 +191,12 @@ class WindowBracketFit:
         first = np.where(np.isinf(before[rows]), n_skipped[rows], np.round((tau[rows] - before[rows]) / MESSAGE_PERIOD_S) - 1)
         spans = np.maximum(first, 0).astype(np.int64) + 1     # messages bracketed by each pull
         lower = np.concatenate([[math.nan if self._lower_met is None else self._lower_met], pull_met[:-1]])
-        at = np.repeat(rows, spans)
-        j = np.repeat(np.cumsum(spans), spans) - np.arange(len(at)) - 1   # spans-1 down to 0 per pull
-        self._bracket(tau[at] - j * MESSAGE_PERIOD_S, lower[at], pull_met[at])
+        if np.maximum.reduce(spans, initial=1) == 1:          # no skipped message: one per pull
+            self._bracket(tau[rows], lower[rows], pull_met[rows])
+        else:
+            at = np.repeat(rows, spans)
+            j = np.repeat(np.cumsum(spans), spans) - np.arange(len(at)) - 1   # spans-1 down to 0 per pull
+            self._bracket(tau[at] - j * MESSAGE_PERIOD_S, lower[at], pull_met[at])
         if np.isfinite(newest[-1]):
             self._last_tau = float(newest[-1])
         self._lower_met = self._last_met = float(pull_met[-1])

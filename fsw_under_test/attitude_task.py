@@ -34,6 +34,7 @@ not a unit quaternion; NaN marks other missing floats. Covariance: attitude rad^
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -69,12 +70,14 @@ class AttitudeTask:
 def encode(out: AttitudeSecond, tracker_only: bool) -> tuple[FswAttitude, FswAttitudeCov]:
     """tracker_only: the estimator is in tracker-only mode (also while coasting without a tracker)."""
     flags = (ATT_RESET if out.reset else 0) | (ATT_TRACKER_ONLY if tracker_only else 0)
-    q = (0, 0, 0, 0) if not np.all(np.isfinite(out.q)) else tuple(np.rint(out.q / QUATERNION_LSB).astype(int).tolist())
+    q = out.q.tolist()
+    q = tuple(round(v / QUATERNION_LSB) for v in q) if all(map(math.isfinite, q)) else (0, 0, 0, 0)  # as np.rint
     att = FswAttitude(second=out.second, status=int(out.status), flags=flags,
                       accepted=min(out.accepted, U8_MAX), rejected=min(out.rejected, U8_MAX), epoch=float(out.met),
                       q=q, rate=_floats(out.rate), bias=_floats(out.bias_deg_h))
-    cov = np.concatenate([out.cov_diag[:3], out.cov_diag[3:] / DEG_H ** 2])
-    return att, FswAttitudeCov(second=out.second, cov=_floats(cov), innovation=_floats(out.innovation),
+    a0, a1, a2, b0, b1, b2 = out.cov_diag.tolist()
+    cov = (a0, a1, a2, b0 / DEG_H ** 2, b1 / DEG_H ** 2, b2 / DEG_H ** 2)
+    return att, FswAttitudeCov(second=out.second, cov=cov, innovation=_floats(out.innovation),
                                chi2=float(out.chi2), misalignment=_floats(out.misalignment_arcsec))
 
 

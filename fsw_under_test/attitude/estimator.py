@@ -188,15 +188,15 @@ class AttitudeEstimator:
     # --- output --------------------------------------------------------------------------------
     def _publish(self, second, end, tl, status, nu, chi2, accepted, rejected, reset) -> AttitudeSecond:
         f = self._published(tl, end) if tl is not None and self.filter is not None else self.filter
-        bias = np.array(f.bias) if f is not None else NAN3
+        bias = f.bias if f is not None else NAN3
         cov = np.array(f.cov.diagonal()) if f is not None else np.full(6, np.nan)
         if self.coast is not None:
             q, rate = self.coast.q, self.coast.rate
             cov[:3] = self.coast.att_var
         elif f is not None:                      # the published copy, at the end of the frame
-            q, rate = f.q, np.array(tl.last_rate) - bias
+            q, rate = f.q, np.array([r - b for r, b in zip(tl.last_rate, bias)])
         else:
             q, rate = None, NAN3
         q = canonical(np.array(q)) if q is not None else np.full(4, np.nan)
-        return AttitudeSecond(second, end, q, rate, bias / DEG_H, cov, nu, float(chi2), status,
+        return AttitudeSecond(second, end, q, rate, np.array(bias) / DEG_H, cov, nu, float(chi2), status,
                               int(accepted), int(rejected), reset, self.misalignment.ast2_arcsec)

@@ -24,6 +24,7 @@ class MisalignmentFilter:
     sync_tolerance_s: float = 1e-3
     estimate_body: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # rad
     pairs: int = 0
+    _ast2: tuple = field(default=(-1, None), repr=False, compare=False)   # (pairs, ast2_arcsec) cache
 
     def update(self, m: Measurements) -> int:
         """Feed one second's valid measurements (epoch order); returns the number of pairs used."""
@@ -49,5 +50,8 @@ class MisalignmentFilter:
 
     @property
     def ast2_arcsec(self) -> np.ndarray:
-        """The estimate in AST2 axes (the ground calibration's format, Table 6)."""
-        return ALIGNMENT_MATRICES["ast2"].T @ self.estimate_body / ARCSEC
+        """The estimate in AST2 axes (the ground calibration's format, Table 6); recomputed only
+        when a pair changed it."""
+        if self._ast2[0] != self.pairs:
+            self._ast2 = (self.pairs, ALIGNMENT_MATRICES["ast2"].T @ self.estimate_body / ARCSEC)
+        return self._ast2[1]

@@ -88,20 +88,28 @@ def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerPa
     in epoch order (stable: ties keep the bus order)."""
     q_raw = records["q"] * QUATERNION_LSB
     norm = np.sqrt(np.einsum("ij,ij->i", q_raw, q_raw))
-    valid = (records["status"] & TRACKER_VALID).astype(bool) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+    valid = ((records["status"] & TRACKER_VALID) != 0) & (np.abs(norm - 1.0) < QUATERNION_NORM_TOLERANCE)
+    present = set(names)
     names = np.asarray(names, "<U4")
     epoch = records["tag_met"] - params.latency_s
-    if not valid.all() or (epoch[1:] < epoch[:-1]).any():
+    if not np.logical_and.reduce(valid) or np.logical_or.reduce(epoch[1:] < epoch[:-1]):
         rows = np.flatnonzero(valid)
         rows = rows[np.argsort(epoch[rows], kind="stable")]
         records, names, q_raw, norm, epoch = records[rows], names[rows], q_raw[rows], norm[rows], epoch[rows]
     q_nom = quat.normalise_rows(q_raw / norm[:, None])
     var = tracker_variance(records["cov"], params)
+    if len(present) == 1:                        # the usual second: one tracker
+        q, r = _corrected(q_nom, var, next(iter(present)), params)
+        return Measurements(names, epoch, q, q_nom, r, var)
     q, r = np.empty_like(q_nom), np.empty((len(names), 3, 3))
-    present = set(names.tolist())
     for name in present:
-        at = names == name if len(present) > 1 else slice(None)
-        a, fix = ALIGNMENT_MATRICES[name], _correction(name, params.alignment_arcsec.get(name))
-        q[at] = quat.normalise_rows(q_nom[at]) if fix is None else quat.mul_rows(q_nom[at], fix)
-        r[at] = (a * var[at][:, None, :]) @ a.T
+        at = names == name
+        q[at], r[at] = _corrected(q_nom[at], var[at], name, params)
     return Measurements(names, epoch, q, q_nom, r, var)
+
+
+def _corrected(q_nom: np.ndarray, var: np.ndarray, name: str, params: TrackerParams) -> tuple[np.ndarray, np.ndarray]:
+    """One tracker's q (ground-calibrated misalignment removed) and body-frame covariance."""
+    a, fix = ALIGNMENT_MATRICES[name], _correction(name, params.alignment_arcsec.get(name))
+    q = quat.normalise_rows(q_nom) if fix is None else quat.mul_rows(q_nom, fix)
+    return q, (a * var[:, None, :]) @ a.T

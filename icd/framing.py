@@ -7,8 +7,12 @@ holds the CAN framings and `make_framing`, and is where callers import all of th
 """
 from __future__ import annotations
 
+from binascii import crc_hqx
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Sequence
+
+from .crc import INIT
 
 from .framing_base import (CAN_SEGMENT_PAYLOAD, CANFD_LENGTHS, SERIAL_DELIMITER, Decoder, Frame,  # noqa: F401
                            Framing, Received, can_segments, canfd_length)
@@ -17,12 +21,19 @@ from .serial_framing import SerialDecoder, SerialFraming  # noqa: F401
 
 # --- CAN FD: one message per frame, zero padded -------------------------------------------
 
+_CANFD_PADDING = [bytes(canfd_length(n) - n) for n in range(CANFD_LENGTHS[-1] + 1)]   # by message length
+
+
 class CanFdFraming(Framing):
     kind = "canfd"
     is_fd = True
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        frames = [m + bytes(canfd_length(len(m)) - len(m)) for m in messages]
+        padding = _CANFD_PADDING
+        try:
+            frames = [m + padding[len(m)] for m in messages]
+        except IndexError:
+            raise ValueError(f"{max(map(len, messages))} bytes do not fit one CAN FD frame") from None
         return list(can_ids), frames, [1] * len(frames)
 
     def decoder(self) -> CanFdDecoder:
@@ -31,15 +42,28 @@ class CanFdFraming(Framing):
 
 class CanFdDecoder(Decoder):
     def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
-        out = []
+        """Decoder._checked inlined (one crc_hqx per frame is most of what is left)."""
+        out, sizes, failed = [], self._sizes, 0
         for k, (can_id, data) in enumerate(zip(can_ids, datas)):
-            message = self._checked(can_id, data)
-            if message is not None:
-                out.append((k, can_id, message))
+            size = sizes.get(can_id)
+            if size is None or len(data) < size or \
+                    crc_hqx(data[:size - 2], INIT) != data[size - 2] | data[size - 1] << 8:
+                failed += 1
+            else:
+                out.append((k, can_id, data[:size]))
+        self.corrupted += failed
         return out
 
 
 # --- classic CAN: 7-byte segments behind a (counter << 4 | index) header ------------------
+
+@lru_cache(maxsize=None)
+def _segmenting(counter: int, size: int) -> tuple[list[bytes], bytes, list[slice]]:
+    """A message's segment headers, its zero padding and each segment's slice of the padded bytes."""
+    n = can_segments(size)
+    return ([bytes([counter << 4 | i]) for i in range(n)], bytes(n * CAN_SEGMENT_PAYLOAD - size),
+            [slice(i * CAN_SEGMENT_PAYLOAD, (i + 1) * CAN_SEGMENT_PAYLOAD) for i in range(n)])
+
 
 class ClassicCanFraming(Framing):
     kind = "can"
@@ -48,15 +72,14 @@ class ClassicCanFraming(Framing):
         self._counters: dict[int, int] = {}   # per CAN id transfer counter, mod 16
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        ids, frames, counts = [], [], []
+        ids, frames, counts, counters = [], [], [], self._counters
         for can_id, data in zip(can_ids, messages):
-            counter = self._counters.get(can_id, 0)
-            self._counters[can_id] = (counter + 1) % 16
-            data += bytes(can_segments(len(data)) * CAN_SEGMENT_PAYLOAD - len(data))
-            n = len(data) // CAN_SEGMENT_PAYLOAD
-            frames += [bytes([counter << 4 | i]) + data[i * 7:(i + 1) * 7] for i in range(n)]
-            ids += [can_id] * n
-            counts.append(n)
+            counter = counters.get(can_id, 0)
+            counters[can_id] = (counter + 1) % 16
+            heads, pad, cuts = _segmenting(counter, len(data))
+            frames += map(bytes.__add__, heads, map((data + pad).__getitem__, cuts))
+            ids += [can_id] * len(heads)
+            counts.append(len(heads))
         return ids, frames, counts
 
     def decoder(self) -> ClassicCanDecoder:

@@ -101,7 +101,7 @@ class AttitudeEstimator:
             if self.filter is None:
                 self._start(tuple(q), epochs[i])
             self._propagate(tl, epochs[i])
-            used, nu, chi2, did_reset = self._measure(epochs[i], tuple(q), tuple(r_rows[i]), informative[i])
+            used, nu, chi2, did_reset = self._measure(epochs[i], q, r_rows[i], informative[i])
             accepted, rejected, reset = accepted + used, rejected + (not used), reset or did_reset
         if self.filter is not None:      # commit only up to the last sample: see _published
             self._propagate(tl, min(end, tl.end[-1]))
@@ -142,8 +142,8 @@ class AttitudeEstimator:
             f.met = t
 
     def _measure(self, epoch: float, q: quat.Quat, r: Mat, informative: bool) -> tuple[bool, tuple, float, bool]:
-        """Reset check, gate and update; (used, innovation, chi-square, reset); r: the measurement
-        covariance, row-major 9 floats."""
+        """Reset check, gate and update; (used, innovation, chi-square, reset); q and r (the
+        measurement covariance, row-major 9 floats) as any sequences of floats."""
         f = self.filter
         reset = self._reset_due(epoch)
         if reset:

@@ -42,8 +42,9 @@ class ImuSamples:
         return ImuSamples(self.met[rows], self.gyro_angle[rows], self.gyro_valid[rows], self.rejected[rows])
 
     def then(self, other: "ImuSamples") -> "ImuSamples":
-        return ImuSamples(np.concatenate([self.met, other.met]), np.vstack([self.gyro_angle, other.gyro_angle]),
-                          np.vstack([self.gyro_valid, other.gyro_valid]), np.concatenate([self.rejected, other.rejected]))
+        return ImuSamples(np.concatenate((self.met, other.met)), np.concatenate((self.gyro_angle, other.gyro_angle)),
+                          np.concatenate((self.gyro_valid, other.gyro_valid)),
+                          np.concatenate((self.rejected, other.rejected)))
 
 
 @dataclass
@@ -65,7 +66,7 @@ class Intervals:
 def build_intervals(samples: ImuSamples, cal: GyroCalibration) -> Intervals:
     """Intervals between consecutive samples (time order, zero-length steps dropped)."""
     t, ang, val = samples.met, samples.gyro_angle, samples.gyro_valid
-    if (t[1:] <= t[:-1]).any():                  # out of order or repeated: sort, keep the first of equals
+    if np.logical_or.reduce(t[1:] <= t[:-1]):    # out of order or repeated: sort, keep the first of equals
         order = np.argsort(t, kind="stable")
         t, ang, val = t[order], ang[order], val[order]
         keep = np.concatenate([[True], np.diff(t) > 0])

@@ -56,7 +56,7 @@ class Measurements:
         """The reported covariance is positive definite (no term reads 0): only such a measurement
         may initialise the filter or be forced in at a reset, since a zero variance would
         collapse a large covariance on that axis, bias error and all (AAS 06-086, Fig 15)."""
-        return np.all(self.variance > 0.0, axis=1)
+        return np.logical_and.reduce(self.variance > 0.0, axis=1)
 
     def take(self, rows) -> "Measurements":
         return Measurements(*(getattr(self, f.name)[rows] for f in fields(self)))

@@ -132,3 +132,38 @@ def test_tracker_measurement_covariance_epoch_and_frame():
     assert np.allclose(m.variance[0], var)
     # AST2 boresight z_T is body +X, x_T is body -Z (icd.geometry): the large term lands on X
     assert np.allclose(np.diag(m.r[0]), [4e-8, 6e-11, 5e-11])
+
+
+def test_block_covariance_algebra_is_the_6x6_matrix_algebra():
+    """Propagation Phi P Phi^T + Q and the Joseph update (I - K H) P (I - K H)^T + K R K^T, as
+    6 x 6 numpy products, against the filter's block-by-block plain-float version."""
+    rng = np.random.default_rng(3)
+    noise = GyroNoise.from_flight_units(0.01, 0.05, factor=10.0)
+    for _ in range(20):
+        m = rng.normal(size=(6, 6)) * np.array([1e-5] * 3 + [1e-8] * 3)
+        p = m @ m.T + np.diag([1e-11] * 3 + [1e-17] * 3)
+        f = Mekf(quat.IDENTITY, tuple(rng.normal(size=3) * 1e-6), p, 0.0, noise)
+        inc, dt = rng.normal(size=(10, 3)) * 1e-3, np.full(10, 0.01)
+        shape = np.linalg.inv(rng.normal(size=(4, 3)).T @ rng.normal(size=(4, 3)) + 3 * np.eye(3))
+        shape = (shape + shape.T) / 2
+        run = Increments.of(inc, dt)
+        phi = np.array(run.rotvec(f.bias))
+        big_phi = np.eye(6)
+        big_phi[:3, :3] = Rotation.from_rotvec(phi).as_matrix().T
+        h = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]]) / 2
+        t = run.t
+        big_phi[:3, 3:] = -t * (np.eye(3) - h)
+        sv2, su2 = noise.arw ** 2, noise.brw ** 2
+        q = noise.factor * np.block([[(sv2 * t + su2 * t ** 3 / 3) * shape, -su2 * t ** 2 / 2 * shape],
+                                     [-su2 * t ** 2 / 2 * shape, su2 * t * shape]])
+        f.propagate(run, tuple(shape.ravel()))
+        expected = big_phi @ p @ big_phi.T + q
+        assert np.allclose(f.P, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+        p, r = f.P, np.diag(rng.uniform(1, 4, 3)) * 1e-11
+        inn = f.innovation(tuple(Rotation.from_rotvec(rng.normal(size=3) * 1e-5).as_quat()), r.ravel().tolist())
+        gain = p[:, :3] @ np.linalg.inv(p[:3, :3] + r)
+        ikh = np.eye(6) - np.hstack([gain, np.zeros((6, 3))])
+        f.update(inn)
+        expected = ikh @ p @ ikh.T + gain @ r @ gain.T
+        assert np.allclose(f.P, expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max())
+        assert np.array_equal(f.P, f.P.T)

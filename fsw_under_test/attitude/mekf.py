@@ -138,5 +138,6 @@ class Mekf:
         ea, eb = mul(e, a), mul(e, b)                                   # (I - K H) P = [[ea, eb], [u, v]]
         u, v = sub_mul(mat3.transposed(b), k2, a), sub_mul(d, k2, b)
         k1r, k2r = mul(k1, inn.r), mul(k2, inn.r)
+        # [[ea e^T + k1r k1^T, eb + (k1r - ea) k2^T], [., v + (k2r - u) k2^T]]
         self.cov = Blocks(sym_mul_t(ea, e, k1r, k1, mat3.ZERO), add_mul_t(eb, sub(k1r, ea), k2),
                           sym_add_mul_t(v, sub(k2r, u), k2))

@@ -61,6 +61,35 @@ def test_pty_pair_with_pyserial_slave():
         harness.close()
 
 
+def test_pty_both_ends_send_large_batches_without_deadlock():
+    """Both ends write far more than the pty holds at once: the FSW end (a pyserial port, written
+    with os calls) blocks until the harness end (non-blocking, pumping) reads; all arrives."""
+    master, slave_path = open_pty_pair()
+    harness = Endpoint(SerialTransport(master, nonblocking=True), make_framing("serial"))
+    fsw = open_endpoint_from_env({"HIL_LINK": "serial", "HIL_SERIAL_URL": slave_path})
+    assert fsw.transport._os_io
+    down, up = pulls(3000), [Ack(i) for i in range(12000)]        # ~140 kB and ~130 kB
+    got_down: list = []
+
+    def fsw_side() -> None:                                         # answers first, then reads
+        fsw.send_many([m.CAN_ID for m in up], [m.encode() for m in up])
+        got_down.extend(recv_n(fsw, len(down), timeout=20))
+
+    peer = threading.Thread(target=fsw_side, daemon=True)
+    try:
+        harness.send_many([m.CAN_ID for m in down], [m.encode() for m in down])
+        peer.start()
+        got_up: list = []
+        for _ in range(400):
+            got_up += [m for _, m in harness.recv_tagged(0.05)]
+            if len(got_up) == len(up) and not harness.transport.pending and not peer.is_alive():
+                break
+        assert got_up == up and got_down == down
+    finally:
+        fsw.close()
+        harness.close()
+
+
 def test_pty_recv_times_out_empty():
     master, _ = open_pty_pair()
     transport = SerialTransport(master)

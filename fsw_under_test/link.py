@@ -27,10 +27,25 @@ class LinkBook:
         above every earlier one is a duplicate (or a late copy: already processed); then those
         whose S-SIRU message fails its own CRC are counted out."""
         pulls = decode_records(ImuPull, messages)
-        seq = pulls["pull_seq"].astype(np.int64)
-        if not len(seq):
+        if not len(pulls):
             return pulls
-        last = -1 if self.last_pull_seq is None else self.last_pull_seq
+        fresh = self._fresh(pulls["pull_seq"].astype(np.int64))
+        good = crc.rows(pulls.view(np.uint8).reshape(len(pulls), -1)[:, IMU_BODY]) == pulls["imu"]["crc"]
+        if fresh is None:                        # every pull new
+            self.embedded_corrupt += len(pulls) - int(np.count_nonzero(good))
+            return pulls[good]
+        self.embedded_corrupt += int(np.count_nonzero(fresh & ~good))
+        return pulls[fresh & good]
+
+    def _fresh(self, seq: np.ndarray) -> np.ndarray | None:
+        """Which pulls are new (None: all of them, the usual case: increasing), gaps counted."""
+        last = self.last_pull_seq
+        first, final = int(seq[0]), int(seq[-1])
+        if (last is None or first > last) and (len(seq) == 1 or bool((seq[1:] > seq[:-1]).all())):
+            self.lost += (0 if last is None else first - last - 1) + final - first - (len(seq) - 1)
+            self.last_pull_seq = final
+            return None
+        last = -1 if last is None else last
         highest = np.maximum.accumulate(np.concatenate([[last], seq[:-1]]))   # before each pull
         fresh = seq > highest
         gaps = seq[fresh] - highest[fresh] - 1
@@ -38,9 +53,7 @@ class LinkBook:
             gaps[0] = 0                          # the first pull seen starts the count
         self.lost += int(gaps.sum())
         self.last_pull_seq = int(max(highest[-1], seq[-1]))
-        good = crc.rows(pulls.view(np.uint8).reshape(len(pulls), -1)[:, IMU_BODY]) == pulls["imu"]["crc"]
-        self.embedded_corrupt += int(np.count_nonzero(fresh & ~good))
-        return pulls[fresh & good]
+        return fresh
 
     def trackers(self, can_ids: list[int], seq: list[int]) -> list[bool]:
         """Which tracker messages to process: a repeat of its tracker's previous seq is a duplicate;

@@ -16,7 +16,6 @@ import struct
 from binascii import crc_hqx
 from functools import lru_cache
 from itertools import repeat
-from typing import Callable
 
 import numpy as np
 
@@ -35,26 +34,14 @@ def _step2(register: np.ndarray, value: np.ndarray) -> np.ndarray:
     return crc.step(crc.step(register, value & 0xFF), value >> 8)
 
 
-class _PerId(dict):
-    """A table filled on first use (ids without a message type can still be sent: tests, faults)."""
-
-    def __init__(self, make: Callable[[int], object]) -> None:
-        super().__init__()
-        self._make = make
-
-    def __missing__(self, can_id: int):
-        value = self[can_id] = self._make(can_id)
-        return value
-
-
 class LinkChecks:
     """Per-id tables of the link layer: the header and the CRC register after it (encoding);
     the frame length, S(Z[id], 0) and MIX (checking)."""
 
     def __init__(self) -> None:
         sizes = {can_id: cls.size() for can_id, cls in message_types_by_id().items()}
-        self.head = _PerId(U16.pack)
-        self.register = _PerId(lambda can_id: crc_hqx(self.head[can_id], INIT))
+        self.head = {i: U16.pack(i) for i in sizes}
+        self.register = {i: crc_hqx(head, INIT) for i, head in self.head.items()}
         every = np.arange(1 << 16)
         self.mix = _step2(every, every)
         self.raw_length = np.full(1 << 16, -1, np.intp)       # unknown ids: no length matches

@@ -25,19 +25,29 @@ class SerialFraming(Framing):
     kind = "serial"
 
     def __init__(self) -> None:
-        checks = LinkChecks.get()        # per id: header bytes, CRC register after them
+        checks = LinkChecks.get()        # per message type's id: header bytes, CRC register after them
         self._head, self._register = checks.head, checks.register
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        """A plain loop over the C calls (crc_hqx, COBS): measured faster than map() chains and
-        than a numpy COBS at a second's ~100 frames. The link CRC runs on from the header's register."""
-        frames, head, register, pack = [], self._head, self._register, U16.pack
-        for can_id, message in zip(can_ids, messages):
-            frames.append(cobs_encode(head[can_id] + message + pack(crc_hqx(message, register[can_id]))) + SERIAL_DELIMITER)
+        try:
+            frames = _frames(can_ids, messages, self._head, self._register)
+        except KeyError:                 # an id without a message type (tests, fault injection)
+            head = {i: U16.pack(i) for i in set(can_ids)}
+            frames = _frames(can_ids, messages, head, {i: crc_hqx(h, INIT) for i, h in head.items()})
         return [-1] * len(frames), frames, [1] * len(frames)
 
     def decoder(self) -> SerialDecoder:
         return SerialDecoder()
+
+
+def _frames(can_ids: Sequence[int], messages: Sequence[bytes], head: dict[int, bytes],
+            register: dict[int, int]) -> list[bytes]:
+    """A plain loop over the C calls (crc_hqx, COBS): measured faster than map() chains and than
+    a numpy COBS at a second's ~100 frames. The link CRC runs on from the header's register."""
+    frames, pack = [], U16.pack
+    for can_id, message in zip(can_ids, messages):
+        frames.append(cobs_encode(head[can_id] + message + pack(crc_hqx(message, register[can_id]))) + SERIAL_DELIMITER)
+    return frames
 
 
 def _cobs_decode_each(chunks: list[bytes]) -> list[bytes]:

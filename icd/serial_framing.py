@@ -18,9 +18,6 @@ from .crc import INIT
 from .framing_base import SERIAL_DELIMITER, Decoder, Framing, Received
 from .serial_checks import ID_BYTES, LINK_CRC_BYTES, U16, LinkChecks
 
-_NONE = Received(np.zeros(0, np.intp), np.zeros(0, np.intp), [])
-
-
 class SerialFraming(Framing):
     kind = "serial"
 
@@ -87,7 +84,7 @@ class SerialDecoder(Decoder):
         chunks = (self._buffer + (datas[0] if len(datas) == 1 else b"".join(datas))).split(SERIAL_DELIMITER)
         self._buffer = self._trim(chunks.pop())
         if not chunks:
-            return _NONE
+            return Received.of([])
         frame, trimmed = self._positions(chunks, datas, buffered)
         if len(chunks) < self.bulk_min:
             return self._each(chunks, frame, trimmed, None, None)
@@ -97,7 +94,8 @@ class SerialDecoder(Decoder):
             return Received(frame, ids, [raw[ID_BYTES:-LINK_CRC_BYTES] for raw in raws])
         return self._each(chunks, frame, trimmed, ok.tolist(), (ids, raws))
 
-    def _positions(self, chunks: list[bytes], datas: Sequence[bytes], buffered: int) -> tuple[np.ndarray, np.ndarray | None]:
+    def _positions(self, chunks: list[bytes], datas: Sequence[bytes],
+                   buffered: int) -> tuple[np.ndarray, np.ndarray | None]:
         """Per chunk: the item of datas holding its delimiter, and the bytes the per-item trim
         would have dropped from it (None: none can, the batch being one item)."""
         if len(datas) == 1:

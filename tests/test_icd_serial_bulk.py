@@ -84,7 +84,8 @@ def reference_raw_ok(raw: bytes) -> bool:
     if n <= 2 or binascii.crc_hqx(raw[:n], 0xFFFF) != int.from_bytes(raw[n:], "little"):
         return False
     can_id = int.from_bytes(raw[:2], "little")
-    return sizes.get(can_id) == n - 2 and binascii.crc_hqx(raw[2:n - 2], 0xFFFF) == int.from_bytes(raw[n - 2:n], "little")
+    return sizes.get(can_id) == n - 2 and \
+        binascii.crc_hqx(raw[2:n - 2], 0xFFFF) == int.from_bytes(raw[n - 2:n], "little")
 
 
 def flip(data: bytes, bit: int) -> bytes:
@@ -205,7 +206,8 @@ def test_frame_checks_are_the_per_frame_checks(items, noise):
     raws += noise
     ok, ids = LinkChecks.get().frames_ok(raws)
     assert ok.tolist() == [reference_raw_ok(r) for r in raws]
-    assert [i for i, good in zip(ids.tolist(), ok) if good] == [int.from_bytes(r[:2], "little") for r, g in zip(raws, ok) if g]
+    accepted = [r for r, good in zip(raws, ok) if good]
+    assert [i for i, good in zip(ids.tolist(), ok) if good] == [int.from_bytes(r[:2], "little") for r in accepted]
 
 
 @settings(max_examples=200, deadline=None)

@@ -7,6 +7,7 @@ Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or ar
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -72,8 +73,8 @@ def _count(text: str) -> int:
 
 def _positive(text: str) -> float:
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
 
 
@@ -93,6 +94,9 @@ def _profile_and_fsw(args: argparse.Namespace):
         profile = load_profile(args.profile)
     except ProfileError as err:
         print(f"hil: bad profile: {err}", file=sys.stderr)
+        return None
+    if args.fsw_cmd is not None and not args.fsw_cmd.strip():
+        print("hil: --fsw-cmd is empty: give the FSW's command line, or leave it out for --fsw", file=sys.stderr)
         return None
     if args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd:
         print(f"hil: --fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)",

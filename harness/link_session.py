@@ -1,7 +1,7 @@
 """One run's conversation with the FSW over the link: handshake, major frames, stop.
 
-Virtual clock: a pipelined lockstep. A major frame's downlink goes out in one batch, then
-SYNC(n); up to `window` frames may be in flight before the harness waits for the oldest ACK, so
+Virtual clock: a pipelined lockstep. A major frame's downlink goes out in one batch, SYNC(n) last;
+up to `window` frames may be in flight before the harness waits for the oldest ACK, so
 the harness prepares and sends the next seconds while the FSW works on earlier ones. The FSW
 sees the same bytes in the same order whatever the window (its answers cannot change the
 downlink of an open-loop run), so runs stay deterministic; window = 1 is plain lockstep, the

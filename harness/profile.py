@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import importlib.resources
+import math
 import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from icd.messages import TRACKER_COV_LSB_RAD2
 
@@ -18,16 +19,26 @@ class ProfileError(ValueError):
     """A profile that cannot be used; the message names the file and the field."""
 
 
+MAX_MET_S = 2**32 - 1          # the ICD carries MET seconds as u32 (SYNC, ACK, FSW_SECOND)
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and infinity are refused in every float field: each would only fail later, far from here
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class RunSection(_Section):
     name: str
     description: str = ""
-    duration_s: float = Field(gt=0)
-    start_met: int = Field(default=10_000, ge=0)
-    seed: int = 1
+    duration_s: float = Field(gt=0, le=1e8)
+    start_met: int = Field(default=10_000, ge=0, lt=MAX_MET_S)
+    seed: int = Field(default=1, ge=0)          # numpy's SeedSequence takes non-negative seeds
+
+    @model_validator(mode="after")
+    def _ends_within_met(self):
+        if self.start_met + self.duration_s > MAX_MET_S:
+            raise ValueError(f"start_met + duration_s must stay below {MAX_MET_S} (MET seconds are u32)")
+        return self
 
 
 class ScoringSection(_Section):
@@ -36,8 +47,8 @@ class ScoringSection(_Section):
 
 
 class ImuClockSection(_Section):
-    rate_error_ppm: float = -50.0          # negative: IMU slow, 99-message seconds come first
-    wander_ppm: float = 0.5                # amplitude of the thermal wander of the rate
+    rate_error_ppm: float = Field(default=-50.0, ge=-1000, le=1000)   # negative: IMU slow, 99-message seconds first
+    wander_ppm: float = Field(default=0.5, ge=0, le=100)             # amplitude of the thermal wander of the rate
     wander_period_s: float = Field(default=10_800.0, gt=0)
     wander_phase_deg: float = 0.0
     initial_phase_s: float = Field(default=0.0045, ge=0, lt=0.01)  # first sample after start_met
@@ -48,7 +59,7 @@ class ImuClockSection(_Section):
 
 
 class BusSection(_Section):
-    pull_jitter_s: float = Field(default=2.0e-5, ge=0)   # 1-sigma, Gaussian
+    pull_jitter_s: float = Field(default=2.0e-5, ge=0, le=0.001)   # 1-sigma, Gaussian: pulls keep their 10 ms slots
     first_pull_delay_s: float = Field(default=0.0008, ge=0, lt=0.005)
     met_resolution_s: float = Field(default=1.0e-6, ge=0)  # MET as the flight computer reads it
 
@@ -61,6 +72,13 @@ class Segment(_Section):
 class MotionSection(_Section):
     initial_attitude: Vec4 = (0.0, 0.0, 0.0, 1.0)
     segments: tuple[Segment, ...] = (Segment(duration_s=1e9, rate_deg_s=(0.0, 360.0 / 12_600.0, 0.0)),)
+
+    @model_validator(mode="after")
+    def _unit_quaternion(self):
+        norm = sum(c * c for c in self.initial_attitude) ** 0.5
+        if abs(norm - 1.0) > 1e-6:
+            raise ValueError(f"'initial_attitude' must be a unit quaternion (norm {norm:.6g})")
+        return self
 
 
 class GyroFailure(_Section):
@@ -175,6 +193,16 @@ class Profile(_Section):
     source: str = ""   # the TOML text, kept for the record
     path: str = ""
 
+    @field_validator("fsw_params", mode="before")
+    @classmethod
+    def _finite_fsw_params(cls, params):
+        """Named here (the type check alone would report a union branch, not the key)."""
+        for key, value in (params.items() if isinstance(params, dict) else ()):
+            numbers = [v for v in (value if isinstance(value, list) else [value]) if isinstance(v, float)]
+            if not all(map(math.isfinite, numbers)):
+                raise ValueError(f"'{key}': NaN or infinity is not a flight parameter")
+        return params
+
 
 def parse_profile(text: str, path: str = "<string>") -> Profile:
     try:
@@ -218,7 +246,9 @@ def load_profile(path_or_name: str | Path) -> Profile:
     """A profile from a TOML file, or a shipped profile by name (`paper_burst`)."""
     path = resolve_profile(path_or_name)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as err:
         raise ProfileError(f"{path}: cannot read: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ProfileError(f"{path}: not UTF-8 text (byte {err.start}): a profile is a TOML file") from None
     return parse_profile(text, str(path))

@@ -58,6 +58,8 @@ def test_missing_profile_exits_2(tmp_path, capsys):
     ["run", "p.toml", "--link", "usb"],
     ["run", "p.toml", "--clock", "sundial"],
     ["run", "p.toml", "--duration", "-3"],
+    ["run", "p.toml", "--duration", "inf"],
+    ["run", "p.toml", "--duration", "nan"],
     ["run", "p.toml", "--seed", "x"],
     ["report"],
     ["fly"],
@@ -71,6 +73,13 @@ def test_bad_arguments_exit_2(args):
 def test_unknown_fsw_name_exits_2(tmp_path, capsys):
     assert main(["run", _write(tmp_path, GOOD), "--fsw", "build99"]) == 2
     assert "build99" in capsys.readouterr().err
+
+
+def test_empty_fsw_command_exits_2_instead_of_running_build49(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", _write(tmp_path, GOOD), "--fsw-cmd", "  ", "--out", str(out)]) == 2
+    assert "--fsw-cmd is empty" in capsys.readouterr().err
+    assert not out.exists()
 
 
 @pytest.fixture(scope="module")

@@ -44,6 +44,18 @@ def test_fast_and_zero_jitter_profiles_differ_where_they_should():
     (MINIMAL + '[[gyros.failures]]\ngyro = "E"\nat_s = 1.0\nmode = "dead"\n', "gyros.failures.0.gyro"),
     (MINIMAL + '[[criteria]]\nmetric = "rate_error_max_deg_s"\n', "criteria.0"),
     (MINIMAL + '[faults]\ndrop_probability = 1.5\n', "faults.drop_probability"),
+    # each of these used to start the link and FSW, then fail far away (or never)
+    (MINIMAL.replace("10.0", "inf"), "run.duration_s"),
+    (MINIMAL + 'start_met = 99999999999999\n', "run.start_met"),
+    (MINIMAL + 'start_met = 4294967290\n', "run"),
+    (MINIMAL + 'seed = -1\n', "run.seed"),
+    (MINIMAL + '[imu_clock]\nrate_error_ppm = nan\n', "imu_clock.rate_error_ppm"),
+    (MINIMAL + '[imu_clock]\nrate_error_ppm = -1e6\n', "imu_clock.rate_error_ppm"),
+    (MINIMAL + '[bus]\npull_jitter_s = 1e3\n', "bus.pull_jitter_s"),
+    (MINIMAL + '[motion]\ninitial_attitude = [0.0, 0.0, 0.0, 0.0]\n', "motion"),
+    (MINIMAL + '[[motion.segments]]\nduration_s = 5.0\nrate_deg_s = [nan, 0.0, 0.0]\n', "motion.segments.0.rate_deg_s.0"),
+    (MINIMAL + '[[criteria]]\nmetric = "rate_error_max_deg_s"\nmax = nan\n', "criteria.0.max"),
+    (MINIMAL + '[fsw_params]\ngyro_scale_factor_ppm = [inf, 0.0, 0.0, 0.0]\n', "fsw_params"),
 ])
 def test_bad_profile_error_names_file_and_field(tmp_path, text, field):
     path = tmp_path / "bad.toml"
@@ -51,6 +63,8 @@ def test_bad_profile_error_names_file_and_field(tmp_path, text, field):
     with pytest.raises(ProfileError) as err:
         load_profile(path)
     assert str(path) in str(err.value) and f"'{field}'" in str(err.value)
+    if field == "fsw_params":
+        assert "gyro_scale_factor_ppm" in str(err.value)
 
 
 def test_unparseable_and_missing_files_name_the_file(tmp_path):
@@ -60,6 +74,13 @@ def test_unparseable_and_missing_files_name_the_file(tmp_path):
         load_profile(path)
     with pytest.raises(ProfileError, match="absent.toml: cannot read"):
         load_profile(tmp_path / "absent.toml")
+
+
+def test_a_binary_profile_names_the_file(tmp_path):
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(ProfileError, match="binary.toml: not UTF-8 text"):
+        load_profile(path)
 
 
 def test_missing_run_section_is_named():

@@ -4,8 +4,10 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,8 +64,18 @@ class FswProcess:
         return self.popen.pid
 
     def poll(self) -> int | None:
-        """Exit code once the process has ended, else None."""
-        return self.popen.poll()
+        """Exit code once the process has ended, else None. The ended process is not reaped yet
+        (waitid WNOWAIT): while it is a zombie its id cannot be reused, so stop() can still signal
+        its process group by that id."""
+        if self.popen.returncode is not None:
+            return self.popen.returncode
+        try:
+            info = os.waitid(os.P_PID, self.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+        except ChildProcessError:
+            return self.popen.poll()
+        if info is None:
+            return None
+        return -info.si_status if info.si_code in (os.CLD_KILLED, os.CLD_DUMPED) else info.si_status
 
     def sample_resources(self) -> None:
         """Read the FSW's peak RSS so far (VmHWM; wait4's ru_maxrss would count the harness's pages
@@ -80,24 +92,36 @@ class FswProcess:
         self.cpu_s = (int(ticks[11]) + int(ticks[12])) / os.sysconf("SC_CLK_TCK")
 
     def wait(self, timeout: float) -> int | None:
-        try:
-            return self.popen.wait(timeout)
-        except subprocess.TimeoutExpired:
-            return None
+        """The exit code within timeout (not reaped, as poll()), else None."""
+        deadline = time.monotonic() + timeout
+        while (code := self.poll()) is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return code
 
     def stop(self, grace_s: float = 3.0) -> int:
-        """Wait up to grace_s for a voluntary exit, then SIGTERM, then SIGKILL; return the exit code."""
+        """Wait up to grace_s for a voluntary exit, then SIGTERM, then SIGKILL; then SIGKILL whatever
+        is left of its process group (children it started: its own session made it the group's
+        leader), and reap it. Returns its exit code."""
         code = self.wait(grace_s)
-        if code is None:
-            self.popen.terminate()
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if code is not None:
+                break
+            self._signal_group(sig)
             code = self.wait(grace_s)
-        if code is None:
-            self.popen.kill()
-            code = self.popen.wait()
+        self._signal_group(signal.SIGKILL)       # the leader is a zombie or alive: the id is still ours
+        self.popen.wait()
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
-        return code
+        return code if code is not None else self.popen.returncode
+
+    def _signal_group(self, sig: int) -> None:
+        if self.popen.returncode is not None:     # reaped elsewhere: the id may belong to another
+            return
+        try:
+            os.killpg(self.pid, sig)
+        except ProcessLookupError:
+            pass
 
     def stderr_tail(self, max_bytes: int = 2000) -> str:
         """The end of the FSW's captured output, for crash reports."""

@@ -32,12 +32,15 @@ from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, Hello, 
                           message_types_by_id)
 
 POLL_S = 0.05            # longest single wait, so a dead FSW is noticed quickly
+UPLINK_LIMIT_BYTES = 1 << 18   # per major frame: ~60x a normal second's uplink; more is a babbling FSW
+SERIAL_PARTIAL_LIMIT = 1 << 12  # serial bytes without a delimiter kept as one chunk before cutting
 TRACKER_BY_ID = {can_id: name for name, can_id in TRACKER_CAN_IDS.items()}
 TYPES = message_types_by_id()
 
 
 class Broken(Exception):
-    """The run cannot go on: kind is "fsw_crash", "link_dead" or "interrupted" (recorded as an event)."""
+    """The run cannot go on: kind is "fsw_crash", "fsw_babbling", "link_dead" or "interrupted" (recorded
+    as an event)."""
 
     def __init__(self, kind: str, message: str):
         super().__init__(message)
@@ -87,6 +90,7 @@ class _Open:
     up: _FrameLog = field(default_factory=_FrameLog)
     samples: list[bytes] = field(default_factory=list)
     pacing: list[tuple[float, float, float]] = field(default_factory=list)
+    up_bytes: int = 0
 
 
 class LinkSession:
@@ -247,6 +251,9 @@ class LinkSession:
         if ids and ids[0] < 0:                       # serial: split the byte stream into its frames
             *frames, self._partial = (self._partial + b"".join(datas)).split(SERIAL_DELIMITER)
             datas = [f + SERIAL_DELIMITER for f in frames]
+            if len(self._partial) > SERIAL_PARTIAL_LIMIT:          # no delimiter for that long: garbage
+                datas.append(self._partial)
+                self._partial = b""
             ids = [-1] * len(datas)
         got = self._decoder.feed_batch(ids, datas)
         frame_at = message_at = 0
@@ -261,6 +268,9 @@ class LinkSession:
         """Frames f0:f1 and messages m0:m1 (FSW_SAMPLEs only) go to the receiving frame (returned)."""
         target = self.open[0] if self.open else self._orphans
         if f1 > f0:
+            target.up_bytes += sum(map(len, datas[f0:f1]))
+            if target.up_bytes > UPLINK_LIMIT_BYTES:
+                raise self._babbling(target)
             target.up.add(ids[f0:f1], datas[f0:f1], self._uplink_met(), wall)
         if m1 > m0:
             target.samples += messages[m0:m1]
@@ -339,6 +349,13 @@ class LinkSession:
         self.recorder.event("fsw_crash", self._uplink_met(), self._event_second(), exit_code=code,
                             stderr=self.fsw.stderr_tail())
         return Broken("fsw_crash", f"FSW exited with code {code} at MET {self._uplink_met():.3f}")
+
+    def _babbling(self, target: _Open) -> Broken:
+        """Recording stops at the limit (memory and disk stay bounded); the run breaks."""
+        second = target.record.second
+        self.recorder.event("fsw_babbling", self._uplink_met(), second, limit_bytes=UPLINK_LIMIT_BYTES)
+        return Broken("fsw_babbling", f"the FSW sent over {UPLINK_LIMIT_BYTES} bytes in major frame {second}; "
+                                      "its uplink is recorded up to that point")
 
     def _check_interrupted(self) -> None:
         if self.interrupted:

@@ -10,7 +10,7 @@ import numpy as np
 from harness.profile import Criterion
 from harness.recording import Event
 
-BREAKING_EVENTS = ("fsw_crash", "link_dead", "interrupted")
+BREAKING_EVENTS = ("fsw_crash", "fsw_babbling", "link_dead", "interrupted")
 
 
 @dataclass
@@ -67,7 +67,7 @@ def evaluate(criteria: Sequence[Criterion], metrics: dict) -> list[CriterionResu
 
 
 def broken_reason(events: list[Event], complete: bool) -> str | None:
-    """A run is broken when it recorded fsw_crash / link_dead / interrupted, or did not stop cleanly."""
+    """A run is broken when it recorded a BREAKING_EVENTS event, or did not stop cleanly."""
     for e in events:
         if e.kind in BREAKING_EVENTS:
             return describe(e)

@@ -1,5 +1,6 @@
 """The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
-`hil montecarlo PROFILE --seeds N ...` runs a profile over N seeds and reports the ensemble.
+`hil recover RUN.mcap` finishes a recording whose harness was killed, `hil montecarlo PROFILE
+--seeds N ...` runs a profile over N seeds and reports the ensemble.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -19,7 +20,7 @@ from harness import netns
 from harness.links import can_needs_private_netns
 from harness.profile import ProfileError, load_profile
 
-EXIT_BAD_INPUT, EXIT_BROKEN = 2, 3
+EXIT_PASS, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 2, 3
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="rescore a recorded run")
     p.add_argument("mcap", type=Path)
     p.add_argument("--out", type=Path, required=True)
+    v = sub.add_parser("recover", help="finish a recording cut short (harness killed) so standard readers open it")
+    v.add_argument("mcap", type=Path)
+    v.add_argument("--out", type=Path, help="the finished copy (default RUN.recovered.mcap beside it)")
     _montecarlo_parser(sub)
     return parser
 
@@ -85,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args, argv)
     if args.command == "montecarlo":
         return _montecarlo(args)
+    if args.command == "recover":
+        return _recover(args)
     return _report(args)
 
 
@@ -164,6 +170,19 @@ def _montecarlo(args: argparse.Namespace) -> int:
     for name, path in outputs.items():
         print(f"hil: {name}: {path}")
     return ensemble.exit_code
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from harness.recording.recover import recover
+    out = args.out or args.mcap.with_suffix(".recovered.mcap")
+    try:
+        done = recover(args.mcap, out)
+    except (OSError, ValueError) as err:
+        print(f"hil: cannot recover {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    state = "was already complete" if done.was_complete else "was cut short"
+    print(f"hil: {args.mcap} {state}: {done.messages} messages written to {done.path} (hil report reads it)")
+    return EXIT_PASS
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -194,3 +194,48 @@ def test_killed_recorder_keeps_every_flushed_frame_and_standard_readers_read_the
     seconds = [r.second for r in reader.records()]
     assert not reader.complete
     assert seconds[:flushed] == list(range(START, START + flushed)) and len(seconds) <= flushed + 4
+
+
+def test_hil_recover_finishes_a_killed_recording_for_every_standard_reader(tmp_path):
+    """After a SIGKILL the standard reader sees nothing; `hil recover` writes a finished copy with
+    every message the killed file holds, which make_reader (and so Foxglove) and `hil report` read."""
+    from mcap.reader import make_reader
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    from harness.cli import main
+    path, flushed = tmp_path / "killed.mcap", 5
+    code = CHILD.format(root=str(ROOT), tests=str(ROOT / "tests"), path=str(path), flushed=flushed)
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        for line in child.stdout:
+            if int(line) == flushed + 3:
+                break
+    finally:
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(10)
+
+    def stream_count(p) -> int:
+        count = 0
+        with open(p, "rb") as f:
+            try:
+                for record in StreamReader(f, skip_magic=False).records:
+                    count += isinstance(record, Message)
+            except Exception:      # the cut-off tail
+                pass
+        return count
+
+    def standard_count(p) -> int:
+        with open(p, "rb") as f:
+            try:
+                return sum(1 for _ in make_reader(f).iter_messages())
+            except Exception:
+                return 0
+
+    held = stream_count(path)
+    assert held > 0 and standard_count(path) == 0
+    assert main(["recover", str(path)]) == 0
+    fixed = path.with_suffix(".recovered.mcap")
+    assert standard_count(fixed) == held
+    before, after = RunReader(path), RunReader(fixed)
+    assert [r.second for r in before.records()] == [r.second for r in after.records()]
+    assert after.complete and not before.complete

@@ -63,7 +63,8 @@ class RunResult:
 @contextmanager
 def _signals_to(session: LinkSession):
     """SIGINT/SIGTERM only mark the session interrupted; it stops at its next safe point (between
-    frames, never inside a recorder write), and later signals are ignored until clean-up is done."""
+    frames, never inside a recorder write), and later signals are ignored until the reports are
+    written."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -146,7 +147,7 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
                           float(profile.run.start_met), options.clock, options.ack_timeout_s,
                           options.ready_timeout_s, _window(options, link), analysis.add)
     broken = ""
-    with _signals_to(session):
+    with _signals_to(session):          # until the reports are written: a second Ctrl-C must not cut them
         try:
             try:
                 if argv is not None:
@@ -156,9 +157,9 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
                 broken = str(err)
         finally:
             broken = _finish(session, recorder, link, broken)
-    head = RunReader(recorder.path)
-    info = RecordingInfo(str(recorder.path), head.read_metadata(), head.versions, True)
-    summary, outputs = analysis.finish(recorder.events, info)
+        head = RunReader(recorder.path)
+        info = RecordingInfo(str(recorder.path), head.read_metadata(), head.versions, True)
+        summary, outputs = analysis.finish(recorder.events, info)
     return _result(summary, out, broken, {"mcap": recorder.path, **outputs})
 
 

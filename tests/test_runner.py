@@ -227,6 +227,30 @@ def test_sigterm_closes_the_recording(tmp_path):
     assert 1 <= len(data.batch.truths) <= 6
 
 
+def test_repeated_signals_still_give_the_reports(tmp_path):
+    """SIGINT, then SIGTERM and SIGINT again while the harness closes the run and scores it: one
+    orderly exit 3 with every report, no traceback."""
+    (tmp_path / "p.toml").write_text(PROFILE_TOML)
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--clock",
+                             "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGINT):
+            proc.send_signal(sig)
+            time.sleep(0.25)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 3, out + err
+    assert "Traceback" not in err and "interrupted" in out
+    assert all((tmp_path / name).exists() for name in ("summary.json", "junit.xml", "report.html"))
+
+
 def _check_can_run(done: subprocess.CompletedProcess, out: Path, fd: bool) -> None:
     assert done.returncode in (0, 1), done.stdout + done.stderr
     data = load(out / "run.mcap")

@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--classic-can", action="store_true", help="8-byte CAN frames with segmentation")
     r.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
     r.add_argument("--seed", type=int, help="default: the profile's")
-    r.add_argument("--duration", type=_positive, help="seconds of MET (default: the profile's)")
+    r.add_argument("--duration", type=_duration, help="seconds of MET (default: the profile's)")
     r.add_argument("--out", type=Path, help="output directory (default out/<profile name>)")
     r.add_argument("--serial-url", help="pyserial URL for the harness end instead of a pty pair")
     r.add_argument("--fsw-serial-url", default="", help="the FSW's end of --serial-url")
@@ -63,7 +63,7 @@ def _montecarlo_parser(sub) -> None:
     m.add_argument("--link", choices=("serial", "can"), default="serial")
     m.add_argument("--classic-can", action="store_true")
     m.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
-    m.add_argument("--duration", type=_positive, help="seconds of MET per run (default: the profile's)")
+    m.add_argument("--duration", type=_duration, help="seconds of MET per run (default: the profile's)")
     m.add_argument("--out", type=Path, help="output directory (default out/montecarlo-<profile name>)")
     m.add_argument("--no-progress", action="store_true")
 
@@ -75,10 +75,11 @@ def _count(text: str) -> int:
     return value
 
 
-def _positive(text: str) -> float:
+def _duration(text: str) -> float:
+    """Seconds of MET: at least one major frame."""
     value = float(text)
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    if not (value >= 1.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds >= 1, got {text}")
     return value
 
 

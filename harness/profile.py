@@ -30,7 +30,7 @@ class _Section(BaseModel):
 class RunSection(_Section):
     name: str
     description: str = ""
-    duration_s: float = Field(gt=0, le=1e8)
+    duration_s: float = Field(ge=1.0, le=1e8)        # at least one major frame
     start_met: int = Field(default=10_000, ge=0, lt=MAX_MET_S)
     seed: int = Field(default=1, ge=0)          # numpy's SeedSequence takes non-negative seeds
 

@@ -60,6 +60,7 @@ def test_missing_profile_exits_2(tmp_path, capsys):
     ["run", "p.toml", "--duration", "-3"],
     ["run", "p.toml", "--duration", "inf"],
     ["run", "p.toml", "--duration", "nan"],
+    ["run", "p.toml", "--duration", "1e-9"],         # no major frame: nothing to run
     ["run", "p.toml", "--seed", "x"],
     ["report"],
     ["fly"],

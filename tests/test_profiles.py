@@ -46,6 +46,7 @@ def test_fast_and_zero_jitter_profiles_differ_where_they_should():
     (MINIMAL + '[faults]\ndrop_probability = 1.5\n', "faults.drop_probability"),
     # each of these used to start the link and FSW, then fail far away (or never)
     (MINIMAL.replace("10.0", "inf"), "run.duration_s"),
+    (MINIMAL.replace("10.0", "1e-9"), "run.duration_s"),
     (MINIMAL + 'start_met = 99999999999999\n', "run.start_met"),
     (MINIMAL + 'start_met = 4294967290\n', "run"),
     (MINIMAL + 'seed = -1\n', "run.seed"),

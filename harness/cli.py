@@ -119,6 +119,10 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
     if args.serial_url and args.link != "serial":
         print("hil: --serial-url needs --link serial", file=sys.stderr)
         return EXIT_BAD_INPUT
+    out_dir = args.out or Path("out") / profile.run.name
+    if (problem := _unwritable(out_dir)) is not None:
+        print(f"hil: cannot write the output folder {out_dir}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         if args.link == "can" and can_needs_private_netns(args.can_interface):
             if os.environ.get(netns.NETNS_ENV) != "1":
@@ -130,7 +134,7 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
     from harness.runner import RunOptions, run   # the heavy imports only once the input is good
     options = RunOptions(
         fsw=args.fsw_cmd or args.fsw, link=args.link, can_fd=not args.classic_can, clock=args.clock,
-        seed=args.seed, duration=args.duration, out_dir=args.out or Path("out") / profile.run.name,
+        seed=args.seed, duration=args.duration, out_dir=out_dir,
         serial_url=args.serial_url, fsw_serial_url=args.fsw_serial_url, can_interface=args.can_interface,
         can_channel=args.can_channel, progress=not args.no_progress)
     try:
@@ -142,6 +146,18 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         print(f"hil: run broke: cannot open the link: {err}", file=sys.stderr)
         return EXIT_BROKEN
     return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why files cannot be created in folder (made if missing), or None."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".hil-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        return err.strerror or str(err)
+    return None
 
 
 def _montecarlo(args: argparse.Namespace) -> int:

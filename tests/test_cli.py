@@ -76,6 +76,14 @@ def test_unknown_fsw_name_exits_2(tmp_path, capsys):
     assert "build99" in capsys.readouterr().err
 
 
+def test_an_output_folder_that_cannot_be_written_exits_2_naming_it(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert main(["run", _write(tmp_path, GOOD), "--out", str(blocker / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write the output folder {blocker / 'o'}" in err and "Not a directory" in err
+
+
 def test_empty_fsw_command_exits_2_instead_of_running_build49(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["run", _write(tmp_path, GOOD), "--fsw-cmd", "  ", "--out", str(out)]) == 2

@@ -132,7 +132,8 @@ class LinkSession:
 
     def second(self, frame: MajorFrame) -> None:
         """Send one major frame (waiting first while `window` frames are in flight)."""
-        self._wait_for(lambda: len(self.open) < self.window, self.ack_timeout_s, f"ACK({frame.second - self.window})")
+        if len(self.open) >= self.window:
+            self._wait_for(lambda: len(self.open) < self.window, self.ack_timeout_s, f"ACK({frame.second - self.window})")
         record = SecondRecord(frame.second, frame.truth, pulls=frame.pulls,
                               trackers=_trackers_by_name(frame))
         self.open.append(_Open(record, frame.sync_met))

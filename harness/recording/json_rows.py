@@ -114,7 +114,8 @@ class MessageEncoder:
             total = sum(map(flat.__getitem__, self._floats))      # finite iff every value is (or overflow)
             if type(total) is not float or not math.isfinite(total):
                 for i in self._floats:                         # NaN/inf -> null, numpy scalars -> float
-                    flat[i] = Raw(num(flat[i]))
+                    if type(flat[i]) is not float or not math.isfinite(flat[i]):
+                        flat[i] = Raw(num(flat[i]))
         for i in self._bytes:
             flat[i] = _b64(flat[i])
         row = self.template % tuple(flat)

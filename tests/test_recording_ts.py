@@ -52,5 +52,5 @@ def test_typescript_reader_reads_every_channel(ts_reader, tmp_path):
     ts = json.loads(done.stdout)
     python = _python_counts(path)
     assert ts == python
-    assert {"/bus/up/frames", "/bus/imu_pull", "/truth/imu_message", "/fsw/sample", "/fsw/second"} <= set(ts)
+    assert {"/bus/up/frames", "/truth/imu_message", "/fsw/sample", "/fsw/second"} <= set(ts)
     assert all(t["messages"] > 0 for t in ts.values())

@@ -20,8 +20,8 @@ from collections.abc import Collection, Mapping, Sequence
 
 import can
 import serial
-from serial.urlhandler import protocol_socket as serial_socket
 from can.interfaces.udp_multicast.utils import unpack_message
+from serial.urlhandler import protocol_socket as serial_socket
 
 from .framing import Frame, Framing, Received, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
@@ -126,7 +126,7 @@ def open_pty_pair() -> tuple[PtyPort, str]:
     return PtyPort(master, slave), os.ttyname(slave)
 
 
-_PLAIN_FD_PORTS = (serial.Serial, serial_socket.Serial, PtyPort)    # read/write are os.read/os.write on fileno()
+_PLAIN_FD_PORTS = (serial.Serial, serial_socket.Serial, PtyPort)   # read/write: os.read/os.write on fileno()
 
 
 def _disable_nagle(fd: int) -> None:

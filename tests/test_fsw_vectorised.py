@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import fsw_under_test.unwrap as unwrap
@@ -89,6 +89,7 @@ def cut(rng: np.random.Generator, n: int) -> list[slice]:
 def test_unwrapper_is_the_per_pull_rule(seed, n, fast):
     rng = np.random.default_rng(seed)
     pulls = random_pulls(rng, n, fast)
+    assume(pulls)                     # every pull lost on the link (two pulls, 5% each): nothing to compare
     records, reference, vector = pull_records(pulls), SequentialUnwrapper(), ImuUnwrapper()
     expected = [reference.observe(p.met, p.imu_message.time_tag, np.array(p.imu_message.gyro + p.imu_message.accel))
                 for p in pulls]

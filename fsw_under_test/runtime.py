@@ -10,6 +10,7 @@ SILENCE_LIMIT_S ends the process with a non-zero status.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -154,6 +155,8 @@ def serve(fsw: FlightSoftware, endpoint: Endpoint | None = None) -> int:
     endpoint = open_endpoint_from_env() if endpoint is None else endpoint
     runtime = Runtime(fsw, endpoint)
     runtime.start()
+    gc.collect()
+    gc.freeze()     # the imports and setup live to the end: full collections need not re-scan them
     last_heard = time.monotonic()
     try:
         while True:

@@ -7,6 +7,7 @@ recorder is closed whatever happens (FSW crash, dead link, Ctrl-C, SIGTERM).
 """
 from __future__ import annotations
 
+import gc
 import signal
 import threading
 import time
@@ -113,6 +114,8 @@ def _window(options: RunOptions, link: HarnessLink) -> int:
 
 def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: bool) -> None:
     session.handshake()
+    gc.collect()
+    gc.freeze()     # what setup built lives to the end: no full collection re-scans it (~80 ms each)
     bar = tqdm(total=int(round(duration)), unit="s", desc="MET", disable=None if progress else True, leave=False)
     last = None
     try:

@@ -197,7 +197,9 @@ def test_realtime_paces_to_the_wall_clock(tmp_path):
     pacing = data.batch.pacing
     lag, latency = pacing["wall_lag"], pacing["fsw_latency"]
     lag, latency = lag[np.isfinite(lag)], latency[np.isfinite(latency)]
-    assert len(lag) == 300 and np.median(lag) < 1e-3 and np.percentile(lag, 99) < 0.02
+    # each pull on time to a millisecond typically; a shared host may stall the process for a
+    # collection or a preemption (~0.1 s seen on CI), which delays the next few pulls only
+    assert len(lag) == 300 and np.median(lag) < 1e-3 and np.percentile(lag, 95) < 0.02 and lag.max() < 0.25
     assert len(latency) >= 3 and np.all((latency > 0) & (latency < 1.0))
     down = data.frames("down")
     drift = (down.wall - down.wall[0]) - (down.met - down.met[0])

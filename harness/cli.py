@@ -1,6 +1,8 @@
 """The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
 `hil recover RUN.mcap` finishes a recording whose harness was killed, `hil montecarlo PROFILE
---seeds N ...` runs a profile over N seeds and reports the ensemble.
+--seeds N ...` runs a profile over N seeds and reports the ensemble, `hil profiles` lists the
+shipped profiles, `hil validate PROFILE` checks one. The running commands share one set of link
+arguments.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -8,6 +10,7 @@ Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or ar
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import math
 import os
 import sys
@@ -18,54 +21,86 @@ import serial
 
 from harness import netns
 from harness.links import can_needs_private_netns
-from harness.profile import ProfileError, load_profile
+from harness.profile import ProfileError, load_profile, shipped_profiles
 
 EXIT_PASS, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 2, 3
 
 
+EXIT_CODES = """exit status:
+  0  every criterion passed
+  1  a criterion failed
+  2  bad profile or arguments (one line names the file and field)
+  3  the run itself broke: FSW crash, dead link, interrupted, no private network namespace"""
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hil", description="IMU interface timing HIL bench")
-    sub = parser.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a profile against an FSW")
-    r.add_argument("profile", type=Path, help="a profile TOML file, or the name of a shipped profile (paper_burst)")
-    r.add_argument("--fsw", default="build49",
-                   help="build47 | build49 | ours | external (default build49)")
-    r.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
-    r.add_argument("--link", choices=("serial", "can"), default="serial")
-    r.add_argument("--classic-can", action="store_true", help="8-byte CAN frames with segmentation")
-    r.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
-    r.add_argument("--seed", type=int, help="default: the profile's")
-    r.add_argument("--duration", type=_duration, help="seconds of MET (default: the profile's)")
-    r.add_argument("--out", type=Path, help="output directory (default out/<profile name>)")
-    r.add_argument("--serial-url", help="pyserial URL for the harness end instead of a pty pair")
-    r.add_argument("--fsw-serial-url", default="", help="the FSW's end of --serial-url")
-    r.add_argument("--can-interface", help="python-can interface (overrides CAN_INTERFACE/config)")
-    r.add_argument("--can-channel", help="python-can channel (overrides CAN_CHANNEL/config)")
-    r.add_argument("--no-progress", action="store_true")
-    p = sub.add_parser("report", help="rescore a recorded run")
-    p.add_argument("mcap", type=Path)
-    p.add_argument("--out", type=Path, required=True)
-    v = sub.add_parser("recover", help="finish a recording cut short (harness killed) so standard readers open it")
-    v.add_argument("mcap", type=Path)
+    parser = argparse.ArgumentParser(prog="hil", description="IMU interface timing HIL bench", epilog=EXIT_CODES,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, summary: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, description=summary, epilog=EXIT_CODES,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    r = command("run", "run a profile against an FSW")
+    _profile_argument(r)
+    _fsw_arguments(r)
+    r.add_argument("--seed", type=int, help="device seed (default: the profile's)")
+    _run_arguments(r, "out/<profile name>")
+    _montecarlo_parser(command)
+    p = command("report", "score a recorded run again (its profile is in the recording)")
+    p.add_argument("mcap", type=Path, help="the run's run.mcap")
+    p.add_argument("--out", type=Path, required=True, help="folder for summary.json, junit.xml, report.html")
+    v = command("recover", "finish a recording cut short (harness killed) so standard readers open it")
+    v.add_argument("mcap", type=Path, help="the unfinished run.mcap")
     v.add_argument("--out", type=Path, help="the finished copy (default RUN.recovered.mcap beside it)")
-    _montecarlo_parser(sub)
+    command("profiles", "list the shipped profiles with their descriptions")
+    c = command("validate", "check a profile without running it")
+    _profile_argument(c)
     return parser
 
 
-def _montecarlo_parser(sub) -> None:
-    m = sub.add_parser("montecarlo", help="run a profile over N seeds (devices from its [dispersions])")
-    m.add_argument("profile", type=Path, help="a profile TOML file, or the name of a shipped profile")
-    m.add_argument("--fsw", default="build49", help="build47 | build49 | ours | external (default build49)")
-    m.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
+def _montecarlo_parser(command) -> None:
+    m = command("montecarlo", "run a profile over N seeds (devices from its [dispersions]) and report the ensemble")
+    _profile_argument(m)
+    _fsw_arguments(m)
     m.add_argument("--seeds", type=_count, required=True, help="number of seeds")
-    m.add_argument("--first-seed", type=int, default=1)
+    m.add_argument("--seed", "--first-seed", dest="first_seed", type=int, default=1,
+                   help="the first seed (default 1); the runs take SEED .. SEED+N-1")
     m.add_argument("--jobs", type=_count, default=2, help="runs at a time (default 2)")
-    m.add_argument("--link", choices=("serial", "can"), default="serial")
-    m.add_argument("--classic-can", action="store_true")
-    m.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
-    m.add_argument("--duration", type=_duration, help="seconds of MET per run (default: the profile's)")
-    m.add_argument("--out", type=Path, help="output directory (default out/montecarlo-<profile name>)")
-    m.add_argument("--no-progress", action="store_true")
+    _run_arguments(m, "out/montecarlo-<profile name>")
+
+
+def _profile_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("profile", type=Path, help="a profile TOML file, or the name of a shipped profile (hil profiles)")
+
+
+def _fsw_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fsw", default="build49", help="build47 | build49 | ours | external (default build49)")
+    p.add_argument("--fsw-cmd", help='your FSW\'s command line instead; "{serial_url}" names its port')
+
+
+def _run_arguments(p: argparse.ArgumentParser, default_out: str) -> None:
+    """What every running command shares: link, clock, duration, output."""
+    p.add_argument("--link", choices=("serial", "can"), default="serial", help="default serial (a pty pair)")
+    p.add_argument("--classic-can", action="store_true", help="8-byte CAN frames with segmentation (default CAN FD)")
+    p.add_argument("--clock", choices=("virtual", "realtime"), default="virtual",
+                   help="virtual: lockstep, as fast as both sides go (default); realtime: paced to the wall clock")
+    p.add_argument("--duration", type=_duration, help="seconds of MET per run (default: the profile's)")
+    p.add_argument("--out", type=Path, help=f"output folder (default {default_out})")
+    p.add_argument("--serial-url", help="pyserial URL for the harness end instead of a pty pair")
+    p.add_argument("--fsw-serial-url", default="", help="the FSW's end of --serial-url")
+    p.add_argument("--can-interface", help="python-can interface (overrides CAN_INTERFACE/config)")
+    p.add_argument("--can-channel", help="python-can channel (overrides CAN_CHANNEL/config)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("messenger-hil")
+    except importlib.metadata.PackageNotFoundError:
+        return "(not installed)"
 
 
 def _count(text: str) -> int:
@@ -88,11 +123,29 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)        # bad arguments: argparse exits 2
     if args.command == "run":
         return _run(args, argv)
-    if args.command == "montecarlo":
-        return _montecarlo(args)
-    if args.command == "recover":
-        return _recover(args)
-    return _report(args)
+    return {"montecarlo": _montecarlo, "recover": _recover, "report": _report, "profiles": _profiles,
+            "validate": _validate}[args.command](args)
+
+
+def _profiles(_args: argparse.Namespace) -> int:
+    for name, path in sorted(shipped_profiles().items()):
+        try:
+            description = load_profile(path).run.description
+        except ProfileError as err:
+            description = f"(cannot be loaded: {err})"
+        print(f"{name:28s} {description}")
+    return EXIT_PASS
+
+
+def _validate(args: argparse.Namespace) -> int:
+    try:
+        profile = load_profile(args.profile)
+    except ProfileError as err:
+        print(f"hil: bad profile: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"hil: {profile.path}: valid ({profile.run.name}: {profile.run.duration_s:g} s of MET, "
+          f"{len(profile.criteria)} criteria)")
+    return EXIT_PASS
 
 
 def _profile_and_fsw(args: argparse.Namespace):
@@ -116,8 +169,8 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
     profile = _profile_and_fsw(args)
     if profile is None:
         return EXIT_BAD_INPUT
-    if args.serial_url and args.link != "serial":
-        print("hil: --serial-url needs --link serial", file=sys.stderr)
+    if (problem := _link_problem(args)) is not None:
+        print(f"hil: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
     out_dir = args.out or Path("out") / profile.run.name
     if (problem := _unwritable(out_dir)) is not None:
@@ -133,7 +186,7 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         return EXIT_BROKEN
     from harness.runner import RunOptions, run   # the heavy imports only once the input is good
     options = RunOptions(
-        fsw=args.fsw_cmd or args.fsw, link=args.link, can_fd=not args.classic_can, clock=args.clock,
+        fsw=args.fsw_cmd or args.fsw, link=args.link, framing=_framing(args), clock=args.clock,
         seed=args.seed, duration=args.duration, out_dir=out_dir,
         serial_url=args.serial_url, fsw_serial_url=args.fsw_serial_url, can_interface=args.can_interface,
         can_channel=args.can_channel, progress=not args.no_progress)
@@ -146,6 +199,27 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         print(f"hil: run broke: cannot open the link: {err}", file=sys.stderr)
         return EXIT_BROKEN
     return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
+
+
+def _link_problem(args: argparse.Namespace) -> str | None:
+    if args.serial_url and args.link != "serial":
+        return "--serial-url needs --link serial"
+    if args.classic_can and args.link != "can":
+        return "--classic-can needs --link can"
+    return None
+
+
+def _framing(args: argparse.Namespace) -> str | None:
+    return None if args.link != "can" else ("can" if args.classic_can else "canfd")
+
+
+def _passed_link_arguments(args: argparse.Namespace) -> list[str]:
+    """The link options given, as `hil run` arguments (each Monte Carlo run gets them)."""
+    out = []
+    for option in ("serial_url", "fsw_serial_url", "can_interface", "can_channel"):
+        if getattr(args, option):
+            out += ["--" + option.replace("_", "-"), getattr(args, option)]
+    return out
 
 
 def _unwritable(folder: Path) -> str | None:
@@ -164,12 +238,16 @@ def _montecarlo(args: argparse.Namespace) -> int:
     profile = _profile_and_fsw(args)
     if profile is None:
         return EXIT_BAD_INPUT
+    if (problem := _link_problem(args)) is not None or (args.serial_url and args.jobs > 1
+                                                        and (problem := "--serial-url is one port: give --jobs 1")):
+        print(f"hil: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     from harness.montecarlo import MonteCarloOptions, montecarlo
     options = MonteCarloOptions(
         profile_path=args.profile, out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
         fsw=args.fsw, fsw_cmd=args.fsw_cmd, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs,
         link=args.link, classic_can=args.classic_can, clock=args.clock, duration=args.duration,
-        progress=not args.no_progress)
+        progress=not args.no_progress, extra_args=_passed_link_arguments(args))
     try:
         ensemble, outputs = montecarlo(profile, options)
     except KeyboardInterrupt:

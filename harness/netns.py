@@ -12,13 +12,16 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
+
+from icd.errors import HilError
 
 NETNS_ENV = "HIL_PRIVATE_NETNS"   # set for the re-executed harness: "we are inside"
 MULTICAST_ROUTE = "224.0.0.0/4"
 
 
-class NetnsError(RuntimeError):
+class NetnsError(HilError, RuntimeError):
     """The private namespace cannot be made, or the current one is not private."""
 
 
@@ -63,7 +66,12 @@ def require_private() -> None:
 
 
 def reexec_in_private_netns(argv: Sequence[str]) -> int:
-    """Run `python -m harness.cli ARGV` under `unshare -rn`; return its exit code.
+    """Run `python -m harness.cli ARGV` under `unshare -rn`; return its exit code."""
+    return run_in_private_netns("harness.cli", argv)
+
+
+def run_in_private_netns(module: str, argv: Sequence[str]) -> int:
+    """Run `python -m MODULE ARGV` under `unshare -rn`; return its exit code.
 
     SIGINT/SIGTERM are forwarded to the child (unshare execs it, so its pid is the harness's)
     so an interrupted run still closes its recorder.
@@ -72,7 +80,9 @@ def reexec_in_private_netns(argv: Sequence[str]) -> int:
         raise NetnsError("cannot create a private network namespace (`unshare -rn` not permitted); "
                          "configure a python-can interface instead (CAN_INTERFACE or --can-interface)")
     env = dict(os.environ, **{NETNS_ENV: "1"})
-    child = subprocess.Popen(["unshare", "-rn", sys.executable, "-m", "harness.cli", *argv], env=env)
+    child = subprocess.Popen(["unshare", "-rn", sys.executable, "-m", module, *argv], env=env)
+    if threading.current_thread() is not threading.main_thread():
+        return child.wait()              # signal handlers belong to the main thread
 
     def forward(signum, _frame):
         if child.poll() is None:

@@ -9,13 +9,14 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from icd.errors import HilError
 from icd.messages import TRACKER_COV_LSB_RAD2
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
-class ProfileError(ValueError):
+class ProfileError(HilError, ValueError):
     """A profile that cannot be used; the message names the file and the field."""
 
 

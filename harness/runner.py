@@ -12,7 +12,6 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -21,6 +20,7 @@ from harness.analysis import RunAnalysis, analyse_recording, scoring_setup
 from harness.fsw_process import FswProcess, fsw_command, fsw_environment
 from harness.link_session import Broken, LinkSession
 from harness.links import DownlinkFaults, HarnessLink, open_can_link, open_serial_link
+from harness.options import EXIT_BROKEN, EXIT_FAIL, EXIT_PASS, Link, RunOptions, RunResult
 from harness.profile import Profile
 from harness.recording import RunReader, RunRecorder
 from harness.report import RecordingInfo
@@ -28,37 +28,8 @@ from harness.scenario import Scenario
 from harness.scoring import Summary
 from devices.ssiru import imu_clock_from_profile
 
-EXIT_PASS, EXIT_FAIL, EXIT_BROKEN = 0, 1, 3
 SERIAL_WINDOW = 4          # major frames in flight at most (a pty buffers ~15 of them)
 FRAMES_PER_SECOND = {"canfd": 215, "can": 1180}    # both directions, paper profile with an attitude FSW
-
-
-@dataclass
-class RunOptions:
-    fsw: str = "build49"               # build47 | build49 | ours | external | a command line
-    link: str = "serial"               # serial | can
-    can_fd: bool = True
-    clock: str = "virtual"             # virtual (lockstep) | realtime
-    seed: int | None = None            # None: the profile's
-    duration: float | None = None      # None: the profile's
-    out_dir: Path = Path("out")
-    serial_url: str | None = None      # a pyserial URL instead of the pty pair
-    fsw_serial_url: str = ""           # the FSW's end when serial_url is given
-    can_interface: str | None = None
-    can_channel: str | None = None
-    progress: bool = True
-    ack_timeout_s: float = 10.0
-    ready_timeout_s: float = 30.0
-    window: int | None = None          # frames in flight (virtual clock); None: per link
-
-
-@dataclass
-class RunResult:
-    summary: Summary
-    exit_code: int
-    out_dir: Path
-    broken_detail: str = ""            # what broke the run, "" if it completed
-    outputs: dict[str, Path] = field(default_factory=dict)
 
 
 @contextmanager
@@ -82,11 +53,9 @@ def _signals_to(session: LinkSession):
 
 
 def open_link(options: RunOptions) -> HarnessLink:
-    if options.link == "serial":
+    if options.link is Link.SERIAL:
         return open_serial_link(options.serial_url, options.fsw_serial_url)
-    if options.link == "can":
-        return open_can_link(options.can_fd, options.can_interface, options.can_channel)
-    raise ValueError(f"unknown link {options.link!r}: expected serial or can")
+    return open_can_link(options.can_fd, options.can_interface, options.can_channel)
 
 
 def run_metadata(profile: Profile, options: RunOptions, seed: int, duration: float,
@@ -94,7 +63,7 @@ def run_metadata(profile: Profile, options: RunOptions, seed: int, duration: flo
     """Everything `hil report` needs to rescore the run from the MCAP alone."""
     return {"profile": profile, "run": {
         "fsw": options.fsw, "fsw_command": " ".join(argv or []), "link": link.kind,
-        "link_description": link.description, "clock": options.clock, "seed": str(seed),
+        "link_description": link.description, "clock": str(options.clock), "seed": str(seed),
         "duration_s": repr(duration), "start_met": str(profile.run.start_met),
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}}
 
@@ -147,7 +116,7 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
         raise
     clock = imu_clock_from_profile(scenario.profile.imu_clock, float(profile.run.start_met))
     session = LinkSession(link, recorder, DownlinkFaults(profile.faults, link.kind, seed), None, clock,
-                          float(profile.run.start_met), options.clock, options.ack_timeout_s,
+                          float(profile.run.start_met), str(options.clock), options.ack_timeout_s,
                           options.ready_timeout_s, _window(options, link), analysis.add)
     broken = ""
     with _signals_to(session):          # until the reports are written: a second Ctrl-C must not cut them

@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields
 from operator import attrgetter
 from typing import ClassVar
 
+from icd.errors import HilError
+
 # FSW_ATTITUDE status (bits: 4 IMU good, 2 tracker valid, 1 tracker used) and flags
 ATT_STATUS_GOOD = 7              # IMU and tracker good (the paper's 7)
 ATT_STATUS_TRACKER_REJECTED = 6  # IMU good, tracker rejected by the chi-square test (the paper's 6)
@@ -52,7 +54,7 @@ SAMPLE_RATE_VALID = 0x10  # rate[] holds a rate
 SAMPLE_TAG_VALID = 0x20   # time_tag holds a time tag
 
 
-class CorruptMessage(ValueError):
+class CorruptMessage(HilError, ValueError):
     """A message whose length, CRC or identifier does not check."""
 
 

@@ -23,6 +23,7 @@ import serial
 from can.interfaces.udp_multicast.utils import unpack_message
 from serial.urlhandler import protocol_socket as serial_socket
 
+from .errors import HilError
 from .framing import Frame, Framing, Received, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
 from .udp_filter import attach_id_filter
@@ -31,7 +32,7 @@ READ_BLOCK = 65536          # socket:// reports in_waiting as 0/1: always ask fo
 DEFAULT_BAUDRATE = 115_200  # ignored by ptys and sockets; real ports take HIL_SERIAL_BAUD
 
 
-class LinkConfigError(ValueError):
+class LinkConfigError(HilError, ValueError):
     """The link environment is missing or wrong; the message names the variable."""
 
 

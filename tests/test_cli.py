@@ -135,3 +135,56 @@ def test_fsw_that_cannot_start_breaks_the_run(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "run broke" in printed and "no-such-fsw" in printed
     assert "fsw_crash" in (out / "summary.json").read_text()
+
+
+def test_version_and_exit_codes_in_help(capsys):
+    from importlib.metadata import version
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"hil {version('messenger-hil')}"
+    for command in ([], ["run"], ["montecarlo"], ["report"]):
+        with pytest.raises(SystemExit):
+            main(command + ["--help"])
+        text = capsys.readouterr().out
+        assert "exit status:" in text and "3  the run itself broke" in text
+
+
+def test_profiles_lists_every_shipped_profile_with_its_description(capsys):
+    import tomllib
+    assert main(["profiles"]) == 0
+    listed = dict(line.split(None, 1) for line in capsys.readouterr().out.splitlines())
+    folder = Path(__file__).resolve().parent.parent / "profiles"
+    expected = {p.stem: tomllib.loads(p.read_text())["run"].get("description", "") for p in folder.glob("*.toml")}
+    assert {k: v.strip() for k, v in listed.items()} == expected
+
+
+def test_validate_checks_without_running(tmp_path, capsys):
+    assert main(["validate", _write(tmp_path, GOOD)]) == 0
+    assert "valid (cli-test: 6 s of MET, 1 criteria)" in capsys.readouterr().out
+    assert not list(tmp_path.glob("**/run.mcap"))
+    assert main(["validate", _write(tmp_path, GOOD.replace("seed = 4", "seed = -4"), "neg.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "neg.toml" in err and "run.seed" in err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--classic-can"], "--classic-can needs --link can"),
+    (["--serial-url", "socket://127.0.0.1:9", "--jobs", "2"], "--serial-url is one port"),
+    (["--link", "can", "--serial-url", "socket://127.0.0.1:9"], "--serial-url needs --link serial"),
+])
+def test_montecarlo_shares_the_link_arguments_of_run(tmp_path, capsys, args, message):
+    path = _write(tmp_path, GOOD)
+    assert main(["montecarlo", path, "--seeds", "2", "--seed", "5", "--out", str(tmp_path / "mc")] + args) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "mc").exists()
+
+
+def test_montecarlo_passes_link_arguments_to_each_run(tmp_path):
+    from harness.cli import _parser, _passed_link_arguments
+    from harness.montecarlo import MonteCarloOptions, run_command
+    args = _parser().parse_args(["montecarlo", "p.toml", "--seeds", "3", "--seed", "7", "--link", "can",
+                                 "--can-interface", "socketcan", "--can-channel", "vcan0"])
+    assert args.first_seed == 7
+    options = MonteCarloOptions(Path("p.toml"), tmp_path, link=args.link, extra_args=_passed_link_arguments(args))
+    cmd = run_command(options, 8, tmp_path / "seed_8")
+    assert cmd[cmd.index("--can-interface") + 1] == "socketcan" and cmd[cmd.index("--can-channel") + 1] == "vcan0"
+    assert cmd[cmd.index("--seed") + 1] == "8" and cmd[cmd.index("--link") + 1] == "can"

@@ -39,6 +39,13 @@ class Summary:
         """JSON-safe (non-finite floats -> None), keys as in summary.json."""
         return json_safe(asdict(self))
 
+    @classmethod
+    def from_dict(cls, data: dict) -> Summary:
+        """The inverse of to_dict (summary.json read back; None metrics stay None)."""
+        criteria = [CriterionResult(**c) for c in data.get("criteria", [])]
+        known = {f: data[f] for f in cls.__dataclass_fields__ if f in data and f != "criteria"}
+        return cls(**known, criteria=criteria)
+
 
 def json_safe(value):
     if isinstance(value, dict):

@@ -44,6 +44,8 @@ def run(profile: Profile | str | Path, options: RunOptions | None = None, **chan
         options = dataclasses.replace(options or RunOptions(), **changes)
     except TypeError as err:              # a field RunOptions does not have
         raise OptionsError(f"RunOptions: {err}") from None
+    if (why := profile.too_short(options.duration)) is not None:
+        raise OptionsError(f"RunOptions.duration: {why}")
     if options.link is Link.CAN and can_needs_private_netns(options.can_interface):
         if os.environ.get(netns.NETNS_ENV) != "1":
             return _run_in_private_netns(profile, options)

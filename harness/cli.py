@@ -158,6 +158,9 @@ def _profile_and_fsw(args: argparse.Namespace):
     if args.fsw_cmd is not None and not args.fsw_cmd.strip():
         print("hil: --fsw-cmd is empty: give the FSW's command line, or leave it out for --fsw", file=sys.stderr)
         return None
+    if (why := profile.too_short(args.duration)) is not None:
+        print(f"hil: --duration {args.duration:g}: {why}", file=sys.stderr)
+        return None
     if args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd:
         print(f"hil: --fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)",
               file=sys.stderr)
@@ -296,6 +299,8 @@ def _report(args: argparse.Namespace) -> int:
 def _conclude(summary, exit_code: int, broken: str, outputs: dict[str, Path]) -> int:
     if exit_code == EXIT_BROKEN:
         print(f"hil: run broke: {broken}")
+        if summary.broken and summary.broken not in broken:
+            print(f"hil: {summary.broken}")
     for c in summary.criteria:
         if not c.passed:
             print(f"hil: FAILED {c.name}")

@@ -116,5 +116,5 @@ class RunResult:
     def explain(self) -> str:
         """One line per failing criterion (value, limit), or what broke the run."""
         lines = [f"run broke: {self.broken_detail}"] if self.broken else []
-        lines += [f"{c.name}: {c.value!r} (limit {c.limit!r})" for c in self.failed_criteria]
+        lines += [f"{c.name}: {c.value!r} (limit {c.limit!r}) {c.unit}".rstrip() for c in self.failed_criteria]
         return "; ".join(lines) or "every criterion passed"

@@ -1,6 +1,7 @@
 """Test profiles: TOML data, validated here. Errors name the file and the field."""
 from __future__ import annotations
 
+import difflib
 import importlib.resources
 import math
 import tomllib
@@ -9,6 +10,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from harness.metrics import METRICS
+from icd import flight_params
 from icd.errors import HilError
 from icd.messages import TRACKER_COV_LSB_RAD2
 
@@ -194,6 +197,34 @@ class Profile(_Section):
     source: str = ""   # the TOML text, kept for the record
     path: str = ""
 
+    @model_validator(mode="after")
+    def _scoreable(self):
+        if (why := self.too_short()) is not None:
+            raise ValueError(f"run.duration_s: {why}")
+        return self
+
+    def too_short(self, duration_s: float | None = None) -> str | None:
+        """Why a run of duration_s (default: the profile's) could score none of the criteria, or None."""
+        duration = self.run.duration_s if duration_s is None else duration_s
+        warmup = self.scoring.warmup_s
+        if self.criteria and duration <= warmup:
+            return (f"the run's {duration:g} s of MET end within the {warmup:g} s scoring warm-up "
+                    f"([scoring] warmup_s): no criterion could be scored; run longer than {warmup:g} s")
+        return None
+
+    @field_validator("criteria")
+    @classmethod
+    def _known_metrics(cls, criteria):
+        for k, criterion in enumerate(criteria):
+            metric = METRICS.get(criterion.metric)
+            if metric is None:
+                close = difflib.get_close_matches(criterion.metric, METRICS, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else " (docs/METRICS.md lists them)"
+                raise ValueError(f"criteria[{k}].metric: no metric '{criterion.metric}'{hint}")
+            if not metric.scalar:
+                raise ValueError(f"criteria[{k}].metric: '{criterion.metric}' is a histogram, not a number")
+        return criteria
+
     @field_validator("fsw_params", mode="before")
     @classmethod
     def _finite_fsw_params(cls, params):
@@ -202,6 +233,8 @@ class Profile(_Section):
             numbers = [v for v in (value if isinstance(value, list) else [value]) if isinstance(v, float)]
             if not all(map(math.isfinite, numbers)):
                 raise ValueError(f"'{key}': NaN or infinity is not a flight parameter")
+        if isinstance(params, dict):
+            flight_params.check(params)
         return params
 
 
@@ -218,7 +251,8 @@ def parse_profile(text: str, path: str = "<string>") -> Profile:
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(part) for part in first["loc"])
-        raise ProfileError(f"{path}: field '{where}': {first['msg']}"
+        message = first["msg"].removeprefix("Value error, ")
+        raise ProfileError(f"{path}: " + (f"field '{where}': " if where else "") + message
                            + (f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else "")) from None
 
 

@@ -63,5 +63,5 @@ def _describe(result) -> str:
     lines = [f"{verdict} {result.summary.fsw} on {result.summary.link}: {result.out_dir}/report.html"]
     if result.broken:
         lines.append(f"  broke: {result.broken_detail}")
-    lines += [f"  {c.name}: {c.value!r} (limit {c.limit!r})" for c in result.failed_criteria]
+    lines += [f"  {c.name}: {c.value!r} (limit {c.limit!r}) {c.unit}".rstrip() for c in result.failed_criteria]
     return "\n".join(lines)

@@ -92,7 +92,8 @@ def test_enums_name_the_icd_framings_and_default_per_link():
 def test_can_runs_from_the_api_in_a_private_namespace_of_their_own(tmp_path, framing):
     """The caller stays on its own network; the run's bus carried the framing asked for."""
     own_namespace = os.readlink("/proc/self/ns/net")
-    result = harness.run("paper_burst", link="can", framing=framing, duration=6.0, out_dir=tmp_path, progress=False)
+    short = harness.load_profile("paper_burst").model_copy(update={"criteria": ()})   # 6 s: inside the warm-up
+    result = harness.run(short, link="can", framing=framing, duration=6.0, out_dir=tmp_path, progress=False)
     assert os.readlink("/proc/self/ns/net") == own_namespace
     assert not result.broken, result.broken_detail
     assert result.summary.link == framing
@@ -119,3 +120,9 @@ def test_the_documented_example_runs_as_written(tmp_path):
     assert stale > 0                                  # the -50 ppm clock's bursts hold stale pulls
     assert "refused: RunOptions.link: 'usb'" in done.stdout
     assert (tmp_path / "out" / "api-example" / "report.html").is_file()
+
+
+def test_a_run_within_the_warm_up_is_refused_before_it_starts(tmp_path):
+    with pytest.raises(harness.OptionsError, match="within the 450 s scoring warm-up"):
+        harness.run("paper_burst", duration=100, out_dir=tmp_path)
+    assert not (tmp_path / "run.mcap").exists()

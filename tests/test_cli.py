@@ -188,3 +188,47 @@ def test_montecarlo_passes_link_arguments_to_each_run(tmp_path):
     cmd = run_command(options, 8, tmp_path / "seed_8")
     assert cmd[cmd.index("--can-interface") + 1] == "socketcan" and cmd[cmd.index("--can-channel") + 1] == "vcan0"
     assert cmd[cmd.index("--seed") + 1] == "8" and cmd[cmd.index("--link") + 1] == "can"
+
+
+def test_a_crashed_fsw_s_own_error_reaches_the_console_and_the_report(tmp_path, capsys):
+    fsw = "python3 -c 'import sys; sys.exit(\"calibration table missing: gyro D\")'"
+    assert main(["run", _write(tmp_path, GOOD), "--fsw-cmd", fsw, "--out", str(tmp_path / "o"), "--no-progress"]) == 3
+    assert "calibration table missing: gyro D" in capsys.readouterr().out
+    report = (tmp_path / "o" / "report.html").read_text()
+    assert "calibration table missing: gyro D" in report and "fsw.stderr.log" in report
+
+
+def test_criteria_carry_their_metric_s_unit(tmp_path):
+    path = _write(tmp_path, GOOD + '\n[[criteria]]\nmetric = "time_tag_error_rms_ms"\nmax = 1.0\n')
+    main(["run", path, "--out", str(tmp_path / "o"), "--no-progress"])
+    criteria = json.loads((tmp_path / "o" / "summary.json").read_text())["criteria"]
+    assert [c["unit"] for c in criteria] == ["", "ms"]
+    assert "<td>ms</td>" in (tmp_path / "o" / "report.html").read_text()
+
+
+@pytest.mark.parametrize("text, message", [
+    (GOOD.replace('metric = "rejected_samples"', 'metric = "rejected_sample"'),
+     "criteria[0].metric: no metric 'rejected_sample' (did you mean 'rejected_samples'?)"),
+    (GOOD.replace('metric = "rejected_samples"', 'metric = "messages_per_second"'), "is a histogram"),
+    (GOOD + "\n[scoring]\nwarmup_s = 10\n", "run.duration_s: the run's 6 s of MET end within the 10 s scoring warm-up"),
+])
+def test_criteria_that_cannot_be_scored_are_bad_profiles(tmp_path, capsys, text, message):
+    assert main(["validate", _write(tmp_path, text, "c.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "c.toml" in err and message in err
+
+
+def test_a_duration_within_the_warm_up_is_refused_before_anything_starts(tmp_path, capsys):
+    assert main(["run", "paper_burst", "--duration", "100", "--out", str(tmp_path / "o")]) == 2
+    assert "within the 450 s scoring warm-up" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "run.mcap").exists()
+
+
+def test_the_metric_registry_is_what_the_docs_list_and_what_runs_write(tmp_path):
+    from harness.metrics import METRICS, markdown
+    doc = Path(__file__).resolve().parent.parent / "docs" / "METRICS.md"
+    assert doc.read_text() == markdown()
+    main(["run", "paper_burst", "--duration", "460", "--out", str(tmp_path / "o"), "--no-progress"])
+    written = json.loads((tmp_path / "o" / "summary.json").read_text())["metrics"]
+    assert set(written) <= set(METRICS), set(written) - set(METRICS)
+    assert len(written) > 100

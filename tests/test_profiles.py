@@ -90,8 +90,9 @@ def test_missing_run_section_is_named():
 
 
 def test_criterion_limits():
-    profile = parse_profile(MINIMAL + '[[criteria]]\nmetric = "m"\nmax = 2.0\n[[criteria]]\nmetric = "n"\nmin = 1.0\n')
+    profile = parse_profile(MINIMAL + '[[criteria]]\nmetric = "rejected_samples"\nmax = 2.0\n'
+                                      '[[criteria]]\nmetric = "time_tag_samples"\nmin = 1.0\n')
     upper, lower = profile.criteria
     assert upper.passes(2.0) and not upper.passes(2.0001)
     assert lower.passes(1.0) and not lower.passes(0.999)
-    assert upper.label == "m <= 2" and lower.label == "n >= 1"
+    assert upper.label == "rejected_samples <= 2" and lower.label == "time_tag_samples >= 1"

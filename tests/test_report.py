@@ -51,7 +51,7 @@ def test_summary_json_has_exactly_the_contract_keys(reports):
     _, summary, paths = reports
     data = json.loads(paths["summary"].read_text())
     assert set(data) == SUMMARY_KEYS
-    assert all(set(c) == {"name", "value", "limit", "passed"} for c in data["criteria"])
+    assert all(set(c) == {"name", "value", "limit", "passed", "unit"} for c in data["criteria"])
     assert [c["passed"] for c in data["criteria"]] == [True, False, False]
     assert data["criteria"][1]["value"] == 3 and data["criteria"][1]["limit"] == 0
     assert data["passed"] is False and data["broken"] is None and data["seed"] == 7

@@ -114,7 +114,7 @@ def test_broken_runs_never_pass(tmp_path):
     with RunRecorder(path, {"start_met": str(START)}) as rec:
         rec.event("fsw_crash", START + 1.5, exit_code=3, stderr="Traceback ...")
     summary = score(path, crits)
-    assert summary.broken == "fsw_crash: exit 3" and not summary.passed
+    assert summary.broken.startswith("fsw_crash: exit 3; the FSW's stderr ends: Traceback ...") and not summary.passed
     assert summary.criteria[0].value is None and not summary.criteria[0].passed
 
 

@@ -33,9 +33,10 @@ def _rows(pairs, cls=None) -> str:
 def _criteria_table(summary: Summary) -> str:
     if not summary.criteria:
         return "<p>No criteria in the profile.</p>"
-    rows = [(c.name, c.value, c.limit, "PASS" if c.passed else "FAIL") for c in summary.criteria]
-    body = _rows(rows, lambda r: f' class="{"pass" if r[3] == "PASS" else "fail"}"')
-    return "<table><tr><th>criterion</th><th>value</th><th>limit</th><th>result</th></tr>" + body + "</table>"
+    rows = [(c.name, c.value, c.limit, c.unit, "PASS" if c.passed else "FAIL") for c in summary.criteria]
+    body = _rows(rows, lambda r: f' class="{"pass" if r[4] == "PASS" else "fail"}"')
+    return ("<table><tr><th>criterion</th><th>value</th><th>limit</th><th>unit</th><th>result</th></tr>"
+            + body + "</table>")
 
 
 def _metadata(rec: "RecordingInfo") -> str:

@@ -27,7 +27,7 @@ def _value(v) -> str:
 def junit_xml(summary: Summary) -> bytes:
     """One testcase per criterion (failure: value vs limit); a broken run adds a failing case."""
     suite_name = f"hil.{summary.profile or 'run'}"
-    cases = [(c.name, None if c.passed else f"value {_value(c.value)} vs limit {c.limit:g}")
+    cases = [(c.name, None if c.passed else f"value {_value(c.value)} vs limit {c.limit:g} {c.unit}".rstrip())
              for c in summary.criteria]
     if summary.broken:
         cases.append(("run completed", f"broken: {summary.broken}"))

@@ -7,6 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
+from harness.metrics import unit_of
 from harness.profile import Criterion
 from harness.recording import Event
 
@@ -19,6 +20,7 @@ class CriterionResult:
     value: float | None
     limit: float
     passed: bool
+    unit: str = ""          # the metric's (harness.metrics), for value and limit alike
 
 
 @dataclass
@@ -66,10 +68,11 @@ def evaluate(criteria: Sequence[Criterion], metrics: dict) -> list[CriterionResu
     for c in criteria:
         value = metrics.get(c.metric)
         if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
-            results.append(CriterionResult(c.label, float(value), c.limit, bool(c.passes(value))))
+            results.append(CriterionResult(c.label, float(value), c.limit, bool(c.passes(value)), unit_of(c.metric)))
         else:
             why = "missing" if value is None else "not a finite number"
-            results.append(CriterionResult(f"{c.label} (metric '{c.metric}' {why})", None, c.limit, False))
+            results.append(CriterionResult(f"{c.label} (metric '{c.metric}' {why})", None, c.limit, False,
+                                           unit_of(c.metric)))
     return results
 
 
@@ -87,6 +90,8 @@ def broken_reason(events: list[Event], complete: bool) -> str | None:
 
 def describe(e: Event) -> str:
     if e.kind == "fsw_crash":
-        return f"fsw_crash: exit {e.details.get('exit_code')}"
+        tail = [line.strip() for line in (e.details.get("stderr") or "").splitlines() if line.strip()][-3:]
+        said = f"; the FSW's stderr ends: {' | '.join(tail)[-400:]} (all of it in fsw.stderr.log)" if tail else ""
+        return f"fsw_crash: exit {e.details.get('exit_code')}{said}"
     shown = {k: v for k, v in e.details.items() if k != "stderr"}
     return e.kind + (": " + ", ".join(f"{k} {v}" for k, v in shown.items()) if shown else "")

@@ -68,7 +68,10 @@ def _montecarlo_parser(command) -> None:
     m.add_argument("--seeds", type=_count, required=True, help="number of seeds")
     m.add_argument("--seed", "--first-seed", dest="first_seed", type=int, default=1,
                    help="the first seed (default 1); the runs take SEED .. SEED+N-1")
-    m.add_argument("--jobs", type=_count, default=2, help="runs at a time (default 2)")
+    m.add_argument("--jobs", type=_count, default=2,
+                   help="worker processes of the embedded Dask cluster: runs at a time (default 2)")
+    m.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the seeds on this Dask cluster instead (its workers need the bench installed)")
     _run_arguments(m, "out/montecarlo-<profile name>")
 
 
@@ -250,11 +253,15 @@ def _montecarlo(args: argparse.Namespace) -> int:
         profile_path=args.profile, out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
         fsw=args.fsw, fsw_cmd=args.fsw_cmd, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs,
         link=args.link, classic_can=args.classic_can, clock=args.clock, duration=args.duration,
-        progress=not args.no_progress, extra_args=_passed_link_arguments(args))
+        progress=not args.no_progress, extra_args=_passed_link_arguments(args), scheduler=args.scheduler)
+    from harness.campaign import CampaignError
     try:
         ensemble, outputs = montecarlo(profile, options)
+    except CampaignError as err:
+        print(f"hil: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("hil: Monte Carlo interrupted", file=sys.stderr)
+        print("hil: Monte Carlo interrupted (hil montecarlo with the same --out resumes it)", file=sys.stderr)
         return EXIT_BROKEN
     for c in ensemble.criteria:
         print(f"hil: {c['passed_runs']}/{c['runs']} runs passed {c['name']}")

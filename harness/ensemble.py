@@ -37,6 +37,7 @@ class RunOutcome:
     out_dir: str
     wall_s: float
     summary: dict | None = None       # summary.json, None if the run wrote none
+    series_bytes: bytes | None = None  # the attitude series file, carried back from a worker
 
     @property
     def broken(self) -> bool:

@@ -1,10 +1,16 @@
-"""`hil montecarlo`: one profile over N seeds, `jobs` runs at a time, then the ensemble report.
+"""`hil montecarlo`: one profile over N seeds on a Dask cluster, then the ensemble report.
 
-Each seed is its own `hil run` OS process (python -m harness.cli run ... --seed n --out
-DIR/seed_<n>), so a crash stays in its run and, on CAN over udp_multicast, each run re-executes
-itself into a private network namespace of its own. The devices of each seed are drawn from the
-profile's [dispersions] (harness.dispersions) by the run itself. Writes DIR/ensemble.json,
-ensemble.html, junit.xml and profile.toml (the copy every run read); exit 0 all runs passed, 1 some failed, 2 bad input, 3 a run broke.
+The seeds run as Dask tasks: on an embedded LocalCluster of `jobs` single-threaded worker
+processes on 127.0.0.1 by default, or on an existing cluster (`--scheduler tcp://HOST:PORT`). Each
+task is its own `hil run` OS process (python -m harness.cli run ... --seed n --out DIR/seed_<n>),
+so a crash stays in its run and, on CAN over udp_multicast, each run re-executes itself into a
+private network namespace of its own on its worker. A task carries the profile text and brings
+back the run's summary and attitude series, so workers need no shared file system. A campaign
+resumes: a seed whose folder already holds a finished summary.json of the same campaign is not
+run again. The devices of each seed are drawn from the profile's [dispersions] (harness.dispersions)
+by the run itself. Writes DIR/ensemble.json, ensemble.html, junit.xml, profile.toml (the copy every
+run read) and campaign.json (what resuming checks); exit 0 all runs passed, 1 some failed, 2 bad
+input, 3 a run broke.
 """
 from __future__ import annotations
 
@@ -13,15 +19,17 @@ import os
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from distributed import as_completed
 from tqdm import tqdm
 
+from harness.campaign import check_campaign, cluster_client, finished, store
 from harness.ensemble import Ensemble, RunOutcome, aggregate
 from harness.ensemble_report import write_ensemble
 from harness.profile import Profile
+from harness.report import SERIES_FILE
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -41,6 +49,7 @@ class MonteCarloOptions:
     duration: float | None = None
     progress: bool = True
     extra_args: list[str] = field(default_factory=list)
+    scheduler: str | None = None       # a Dask scheduler address; None: an embedded LocalCluster
 
     @property
     def seed_list(self) -> list[int]:
@@ -65,35 +74,40 @@ def _environment() -> dict[str, str]:
     return env
 
 
-def run_seed(o: MonteCarloOptions, seed: int) -> RunOutcome:
+def run_seed(o: MonteCarloOptions, seed: int, profile_text: str) -> RunOutcome:
+    """One seed, wherever the task runs: its profile copy, its `hil run`, its results in memory."""
     out = Path(o.out_dir) / f"seed_{seed}"
     out.mkdir(parents=True, exist_ok=True)
+    (out / "profile.toml").write_text(profile_text)
     start = time.monotonic()
     with open(out / "hil.log", "wb") as log:
-        code = subprocess.run(run_command(o, seed, out), stdout=log, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL, env=_environment(), cwd=REPO).returncode
-    summary = out / "summary.json"
+        code = subprocess.run(run_command(replace(o, profile_path=out / "profile.toml"), seed, out), stdout=log,
+                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=_environment(),
+                              cwd=REPO).returncode
+    summary, series = out / "summary.json", out / SERIES_FILE
     data = json.loads(summary.read_text()) if summary.exists() and code != 2 else None
-    return RunOutcome(seed, code, str(out), time.monotonic() - start, data)
+    return RunOutcome(seed, code, str(out), time.monotonic() - start, data,
+                      series.read_bytes() if series.exists() else None)
 
 
-def run_all(o: MonteCarloOptions) -> list[RunOutcome]:
-    outcomes: list[RunOutcome] = []
-    bar = tqdm(total=o.seeds, unit="run", desc="Monte Carlo", disable=None if o.progress else True)
-    pool = ThreadPoolExecutor(max_workers=o.jobs)
+def run_all(o: MonteCarloOptions, profile_text: str) -> list[RunOutcome]:
+    """Every seed not already done, on the cluster; each result stored as it arrives."""
+    outcomes = [x for x in map(lambda s: finished(o, s), o.seed_list) if x is not None]
+    todo = [s for s in o.seed_list if s not in {x.seed for x in outcomes}]
+    bar = tqdm(total=o.seeds, initial=len(outcomes), unit="run", desc="Monte Carlo",
+               disable=None if o.progress else True)
     try:
-        futures = {pool.submit(run_seed, o, seed): seed for seed in o.seed_list}
-        for future in as_completed(futures):
-            outcomes.append(future.result())
-            bar.update(1)
-            bar.set_postfix(passed=sum(x.exit_code == 0 for x in outcomes),
-                            failed=sum(x.exit_code == 1 for x in outcomes),
-                            broken=sum(x.broken for x in outcomes))
-    except KeyboardInterrupt:          # the runs got the SIGINT too: they stop and record it
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
+        if todo:
+            with cluster_client(o) as client:
+                futures = [client.submit(run_seed, o, seed, profile_text, key=f"hil-seed-{seed}-{time.time_ns()}",
+                                         pure=False) for seed in todo]
+                for future in as_completed(futures):
+                    outcomes.append(store(future.result(), o))
+                    bar.update(1)
+                    bar.set_postfix(passed=sum(x.exit_code == 0 for x in outcomes),
+                                    failed=sum(x.exit_code == 1 for x in outcomes),
+                                    broken=sum(x.broken for x in outcomes))
     finally:
-        pool.shutdown(wait=True)
         bar.close()
     return outcomes
 
@@ -103,7 +117,8 @@ def montecarlo(profile: Profile, o: MonteCarloOptions) -> tuple[Ensemble, dict[s
     out.mkdir(parents=True, exist_ok=True)
     snapshot = out / "profile.toml"      # every run reads this copy: editing the original mid-run is harmless
     snapshot.write_bytes(Path(o.profile_path).read_bytes())
-    outcomes = run_all(replace(o, profile_path=snapshot))
+    check_campaign(o, out / "campaign.json", snapshot.read_text())
+    outcomes = run_all(o, snapshot.read_text())
     ensemble = aggregate(profile.run.name, [c.label for c in profile.criteria], o.fsw_cmd or o.fsw, o.link,
                          outcomes)
     return ensemble, write_ensemble(ensemble, outcomes, out)

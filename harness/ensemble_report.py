@@ -81,6 +81,40 @@ def fig_spread(e: Ensemble) -> str:
     return _png(fig)
 
 
+DOF = {"nees": 6, "nees_attitude": 3, "nis": 3}
+
+
+def _verdict(e: Ensemble, verdict: str) -> str:
+    """The banner: the verdict, then what it judged by (the runs, and the one NEES interval)."""
+    clean = sum(1 for r in e.runs if r["passed"])
+    lines = [f"{clean} of {len(e.runs)} runs passed every criterion"]
+    nees = e.consistency.get("nees", {})
+    if nees.get("samples"):
+        inside = "inside" if nees["mean_in_run_bounds"] else "OUTSIDE"
+        lines.append(f"ensemble NEES mean {nees['mean']:.3g} {inside} its 95 % interval "
+                     f"[{nees['run_bound_low']:.3g}, {nees['run_bound_high']:.3g}] with the {nees['runs']} runs "
+                     "as the independent samples (the interval the verdict uses)")
+    return (f'<div class="banner {"pass" if e.passed else "fail"}">Monte Carlo {escape(e.profile)}: {verdict}'
+            "</div><ul>" + "".join(f"<li>{escape(line)}</li>" for line in lines) + "</ul>")
+
+
+def _diagnostics(name: str, block: dict) -> str:
+    """One consistency test's three intervals, labelled: only the runs' interval judges."""
+    rows = [("mean", block["mean"], f"{DOF[name]} if consistent"),
+            ("95 % interval, runs independent (verdict)", f"[{block['run_bound_low']:.4g}, {block['run_bound_high']:.4g}]",
+             "inside" if block["mean_in_run_bounds"] else "OUTSIDE"),
+            (f"diagnostic: {block['samples']} samples taken as independent",
+             f"[{block['bound_low']:.4g}, {block['bound_high']:.4g}]",
+             "far too narrow: samples within a run are correlated"),
+            (f"diagnostic: {block['effective_samples']:.4g} effective samples",
+             f"[{block['effective_bound_low']:.4g}, {block['effective_bound_high']:.4g}]",
+             "still narrow: a bias error outlasts the scored window"),
+            ("seconds whose mean over runs is inside its interval", block["per_second_fraction_in_bounds"],
+             "about 0.95 if consistent")]
+    return (f"<h3>{escape(name)}</h3><table><tr><th>test</th><th>value</th><th>reading</th></tr>"
+            + _rows(rows) + "</table>")
+
+
 def render_html(e: Ensemble, outcomes: list[RunOutcome], out: Path) -> str:
     verdict = "PASS" if e.passed else ("BROKEN" if e.exit_code == 3 else "FAIL")
     crit = [(c["name"], f"{c['passed_runs']}/{c['runs']}", c["value_mean"], c["value_min"], c["value_max"])
@@ -88,16 +122,14 @@ def render_html(e: Ensemble, outcomes: list[RunOutcome], out: Path) -> str:
     runs = "".join(f"<tr><td>{r['seed']}</td><td>{r['exit_code']}</td><td>{escape(_fmt(r['broken_reason']))}</td>"
                    f"<td>{escape(', '.join(r['failed_criteria']))}</td>"
                    f"<td><a href=\"{escape(Path(r['out_dir']).name)}/report.html\">report</a></td></tr>" for r in e.runs)
-    parts = [f"<h1>Monte Carlo {escape(e.profile)}: {verdict}</h1>",
-             f"<p>FSW {escape(e.fsw)}, link {escape(e.link)}, {len(e.seeds)} seeds {e.seeds[0]}..{e.seeds[-1]}.</p>",
+    parts = [_verdict(e, verdict), f"<p>FSW {escape(e.fsw)}, link {escape(e.link)}, {len(e.seeds)} seeds {e.seeds[0]}..{e.seeds[-1]}.</p>",
              "<h2>Criteria pass rates</h2><table><tr><th>criterion</th><th>passed</th><th>mean</th><th>min</th>"
              "<th>max</th></tr>" + _rows(crit) + "</table>",
              "<h2>Runs</h2><table><tr><th>seed</th><th>exit</th><th>broken</th><th>failed criteria</th><th></th></tr>"
              + runs + "</table>"]
     if e.consistency.get("nees", {}).get("samples"):
-        for name, block in e.consistency.items():
-            rows = [(k, v) for k, v in block.items() if k != "run_means"]
-            parts.append(f"<h2>{escape(name)}</h2><table>" + _rows(rows) + "</table>")
+        parts.append("<h2>Filter consistency</h2>")
+        parts += [_diagnostics(name, block) for name, block in e.consistency.items() if block.get("samples")]
         parts += [fig_nees_runs(e), "<h2>Final error spread vs filter sigma</h2>", fig_spread(e)]
         for key, sp in e.final_error_spread.items():
             parts.append(f"<h3>{escape(key)}</h3><table>" + _rows([(k, v) for k, v in sp.items() if k != "errors"])

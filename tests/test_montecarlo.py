@@ -201,3 +201,22 @@ def test_hil_montecarlo_broken_run_exits_3_and_bad_args_2(tmp_path):
     with pytest.raises(SystemExit) as err:
         main(["montecarlo", str(profile), "--seeds", "0"])
     assert err.value.code == 2
+
+
+@pytest.mark.parametrize("scale, reading", [(1.0, "inside"), (3.0, "OUTSIDE")])
+def test_the_ensemble_report_leads_with_its_verdict_and_the_interval_it_judges_by(tmp_path, scale, reading):
+    from harness.ensemble_report import write_ensemble
+    outcomes = _outcomes(tmp_path, scale)
+    ensemble = aggregate("mc", ["att"], "synthetic", "serial", outcomes)
+    html = write_ensemble(ensemble, outcomes, tmp_path)["report"].read_text()
+    nees = ensemble.consistency["nees"]
+    judged = (f"ensemble NEES mean {nees['mean']:.3g} {reading} its 95 % interval "
+              f"[{nees['run_bound_low']:.3g}, {nees['run_bound_high']:.3g}] with the 3 runs")
+    runs_pass = all(o.exit_code == 0 for o in outcomes)
+    verdict = "PASS" if runs_pass and reading == "inside" else "FAIL"
+    clean = sum(o.exit_code == 0 for o in outcomes)
+    assert f"{clean} of 3 runs passed every criterion" in html
+    banner = html.index(f"Monte Carlo mc: {verdict}")
+    assert banner < html.index(judged) < html.index("<table")           # verdict and interval come first
+    assert html.count("diagnostic:") == 2 * 3                            # two labelled intervals per test
+    assert "mean_in_bounds" not in html                                  # no raw flags beside the verdict

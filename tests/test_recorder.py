@@ -145,7 +145,9 @@ def test_json_channels_are_strict_json_with_required_fields(tmp_path):
             row = json.loads(message.data, parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
             assert spec["type"] == "object" and set(spec["required"]) <= set(row)
             count += 1
-    assert count == 7          # truth second, sync, hello, FSW second, attitude, ack, event
+    # truth second, sync, hello, FSW second, attitude, ack, event; for Foxglove: truth and FSW
+    # frame transforms, the FSW sample envelope, the event as foxglove.Log
+    assert count == 11
 
 
 @settings(max_examples=60, deadline=None)

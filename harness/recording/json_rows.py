@@ -4,6 +4,8 @@ One row per message for the per-second ICD messages (SYNC, ACK, FSW_SECOND, FSW_
 one per second for /truth/second, one per event. ICD messages are rendered with a %-template per
 message type (several times faster than json.dumps) and read back into the same message objects
 (floats round-trip exactly through repr; NaN and inf are written as null and read back as NaN).
+Scaled integer fields (FSW_ATTITUDE's Q30 quaternion) are written in physical units, the integer
+times its power-of-two LSB, which is exact both ways; the frames keep the wire integers.
 """
 from __future__ import annotations
 
@@ -45,7 +47,11 @@ SECOND_COLS = (Col("second", "int"), Col("messages", "int", doc="IMU messages in
                Col("stale", "int"), Col("skipped", "int"),
                Col("gyro_bias_deg_h", "float", 4),
                Col("bias_body_deg_h", "float", 3, "body-frame gyro bias truth (true axes, working gyros), deg/h"),
-               Col("ast2_rel_misalignment_arcsec", "float", 3, "AST2-vs-AST1 true misalignment, AST2 axes"))
+               Col("ast2_rel_misalignment_arcsec", "float", 3, "AST2-vs-AST1 true misalignment, AST2 axes"),
+               Col("pull_dt_min_ms", "float", doc="smallest true message step between consecutive pulls "
+                   "this second, in 10 ms message periods (0 = stale, 20 = one skipped; null: the run's first pull)"),
+               Col("pull_dt_max_ms", "float", doc="largest true message step between consecutive pulls, ms"),
+               Col("rate", "float", 3, "true body rate x, y, z at the end of the second, rad/s"))
 
 
 def json_safe(value):
@@ -81,31 +87,38 @@ def _slot(code: str) -> str:
     return "%r" if code in "fd" else "%d"
 
 
+def scaled(f) -> bool:
+    """An integer field carried in physical units (its LSB a power of two, so exact both ways)."""
+    return f.code not in "fdx" and not f.code.endswith("s") and f.scale != 1.0 and math.frexp(f.scale)[0] == 0.5
+
+
 class MessageEncoder:
     """One icd message class <-> JSON row of its fields in layout order (bytes as base64;
     HELLO also carries its name as "text")."""
 
     def __init__(self, cls: type[Message]):
         self.cls = cls
-        parts, self._fields, self._floats, self._bytes, at = [], [], [], [], 0
+        parts, self._fields, self._floats, self._bytes, self._scaled, at = [], [], [], [], [], 0
         for f in cls.LAYOUT:
             if f.code == "x":
                 continue
-            slot = _slot(f.code)
+            slot = "%r" if scaled(f) else _slot(f.code)
             many = f.count > 1 and not f.code.endswith("s")
             parts.append(f'"{f.name}":' + ("[" + ",".join([slot] * f.count) + "]" if many else slot))
-            self._fields.append((f.name, many, f.code))
+            self._fields.append((f.name, many, f.code, f.scale if scaled(f) else None))
             width = f.count if many else 1
             if f.code in "fd":
                 self._floats += range(at, at + width)
             elif f.code.endswith("s"):
                 self._bytes.append(at)
+            elif scaled(f):
+                self._scaled += ((i, f.scale) for i in range(at, at + width))
             at += width
         self.template = "{" + ",".join(parts)
 
     def encode(self, message: Message) -> bytes:
         flat = []
-        for name, many, _ in self._fields:
+        for name, many, _, _ in self._fields:
             if many:
                 flat.extend(getattr(message, name))
             else:
@@ -118,6 +131,8 @@ class MessageEncoder:
                         flat[i] = Raw(num(flat[i]))
         for i in self._bytes:
             flat[i] = _b64(flat[i])
+        for i, scale in self._scaled:
+            flat[i] = float(flat[i]) * scale
         row = self.template % tuple(flat)
         raw_name = getattr(message, "name", None)
         if isinstance(raw_name, bytes):
@@ -127,10 +142,12 @@ class MessageEncoder:
     def decode(self, data: bytes) -> Message:
         row = json.loads(data)
         values = []
-        for name, many, code in self._fields:
+        for name, many, code, scale in self._fields:
             value = row[name]
             if code.endswith("s"):
                 values.append(base64.b64decode(value))
+            elif scale is not None:
+                values.append(tuple(_unscale(v, scale) for v in value) if many else _unscale(value, scale))
             elif code in "fd":
                 values.append(tuple(_float(v) for v in value) if many else _float(value))
             else:
@@ -142,11 +159,18 @@ def _float(value) -> float:
     return math.nan if value is None else float(value)
 
 
+def _unscale(value, scale: float) -> int:
+    """A scaled field back to its wire integer; a JSON integer is one already (recordings made
+    before scaled fields were written in physical units)."""
+    return value if isinstance(value, int) else int(round(value / scale))
+
+
 def _field_schema(f) -> dict:
     if f.code.endswith("s"):
         return {"type": "string", "contentEncoding": "base64", "description": f.doc}
-    kind = "number" if f.code in "fd" else "integer"
-    item = {"type": [kind, "null"], "description": f.doc}
+    kind = "number" if f.code in "fd" or scaled(f) else "integer"
+    doc = f"{f.doc} (physical units: the wire integer x {f.scale!r})" if scaled(f) else f.doc
+    item = {"type": [kind, "null"], "description": doc}
     return item if f.count == 1 else {"type": "array", "items": item, "minItems": f.count, "maxItems": f.count}
 
 

@@ -77,3 +77,9 @@ MESSAGE_TOPICS = {Sync: "/harness/sync", Stop: "/harness/stop", Hello: "/fsw/hel
 TYPE_OF_TOPIC = {topic: cls for cls, topic in MESSAGE_TOPICS.items()}
 TRUTH_SECOND = "/truth/second"
 EVENTS = "/run/events"
+# Written for Foxglove only, derived from the rows above; the bench's reader skips them
+RUN_LOG = "/run/log"                      # foxglove.Log: the events
+TRUTH_TF = "/truth/tf"                    # foxglove.FrameTransform inertial -> body_truth, 1 Hz
+FSW_TF = "/fsw/tf"                        # foxglove.FrameTransform inertial -> body_estimate (FSW_ATTITUDE)
+SAMPLE_ENVELOPE = "/fsw/sample_envelope"  # per second: min/max of FSW_SAMPLE dt and rate
+VIEW_TOPICS = frozenset({RUN_LOG, TRUTH_TF, FSW_TF, SAMPLE_ENVELOPE})

@@ -2,7 +2,9 @@
 
 Reads the file in order with the `mcap` library's StreamReader (a chunk at a time), so it also
 reads a recording whose writer was killed: it stops at the first incomplete record and reports
-`complete = False`. Events and metadata are collected on the way.
+`complete = False`. Events and metadata are collected on the way; the "time" metadata record
+(ahead of every message) gives the epoch that log_time counts MET from (timebase). The
+Foxglove-only channels (layout.VIEW_TOPICS) are skipped: they repeat what the others hold.
 """
 from __future__ import annotations
 
@@ -19,8 +21,9 @@ from mcap.stream_reader import StreamReader
 
 from harness.recording.blocks import frame_bytes
 from harness.recording.json_rows import MessageEncoder
-from harness.recording.layout import BLOCK_TOPICS, EVENTS, TRUTH_SECOND, TYPE_OF_TOPIC
+from harness.recording.layout import BLOCK_TOPICS, EVENTS, TRUTH_SECOND, TYPE_OF_TOPIC, VIEW_TOPICS
 from harness.recording.records import Frames, SecondRecord
+from harness.recording.timebase import TimeBase
 from harness.scenario import SecondTruth
 
 TRACKER_NAMES = ("ast1", "ast2")
@@ -54,6 +57,11 @@ class RunReader:
         return flat
 
     @property
+    def time_base(self) -> TimeBase:
+        """How log_time maps to MET (epoch 0, log_time = MET ns, for recordings without it)."""
+        return TimeBase.from_metadata(self.records_meta)
+
+    @property
     def versions(self) -> dict[str, str]:
         return dict(self.records_meta.get("versions", {}))
 
@@ -76,6 +84,7 @@ class RunReader:
         channels: dict[int, str] = {}
         blocks: dict[str, tuple] = {}
         rows: dict[int, list[tuple[str, Message]]] = {}
+        self._time = self.time_base
         with open(self.path, "rb") as f:
             try:
                 for record in StreamReader(f).records:
@@ -83,6 +92,8 @@ class RunReader:
                         channels[record.id] = record.topic
                     elif isinstance(record, Message):
                         topic = channels[record.channel_id]
+                        if topic in VIEW_TOPICS:
+                            continue
                         if topic == EVENTS:
                             self._event(record.data)
                         elif topic in BLOCK_TOPICS:
@@ -95,6 +106,7 @@ class RunReader:
                             rows.setdefault(record.sequence, []).append((topic, record))
                     elif isinstance(record, Metadata):
                         self.records_meta[record.name] = dict(record.metadata)
+                        self._time = self.time_base
                     elif isinstance(record, Footer):
                         self.complete = True
             except (McapError, EOFError, struct.error, ValueError):
@@ -125,7 +137,8 @@ class RunReader:
             if topic == TRUTH_SECOND:
                 truth_row = json.loads(message.data)
             elif topic in self._encoders:
-                out.messages.append((topic, message.log_time / 1e9, self._encoders[topic].decode(message.data)))
+                decoded = self._encoders[topic].decode(message.data)
+                out.messages.append((topic, self._time.met(message.log_time), decoded))
         out.down, out.up = _frames(blocks.get("/bus/down/frames")), _frames(blocks.get("/bus/up/frames"))
         if "/bus/imu_pull" in blocks:
             out.pulls = blocks["/bus/imu_pull"][0]

@@ -7,8 +7,10 @@ low-rate JSON rows of its frames, each with its frame's MET second as MCAP `sequ
 end only between batches, at the first after FLUSH_WALL_S of wall time or CHUNK_BYTES of data,
 and are handed to the OS then: a harness killed without close() loses at most about a second of
 wall time (which at any speed above 1x holds more than a second of MET).
-log_time is MET in ns, publish_time wall ns. Metadata records: "run" (the runner's flat
-arguments), "profile" (toml, path, name), "versions".
+log_time and publish_time are MESSENGER's launch epoch plus MET, in ns (harness.recording.timebase:
+the "time" metadata record states the epoch and the rule). Metadata records: "run" (the runner's
+flat arguments), "profile" (toml, path, name), "versions", "time". The Foxglove-only channels
+(foxglove.Log, foxglove.FrameTransform, the FSW sample envelope: foxglove_view) ride along.
 """
 from __future__ import annotations
 
@@ -23,14 +25,18 @@ from typing import Callable
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from harness.recording import foxglove_view as fv
 from harness.recording.blocks import ENCODING, BlockLayout
 from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, Raw, json_safe,
                                          message_schema, num, object_schema)
-from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, MESSAGE_TOPICS, TRUTH_ATTITUDE, TRUTH_MESSAGES,
-                                      TRUTH_PULLS, TRUTH_SECOND, TRUTH_TRACKERS)
+from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, FSW_TF, MESSAGE_TOPICS, RUN_LOG, SAMPLE_ENVELOPE,
+                                      TRUTH_ATTITUDE, TRUTH_MESSAGES, TRUTH_PULLS, TRUTH_SECOND, TRUTH_TF,
+                                      TRUTH_TRACKERS)
 from harness.recording.batch import RecordBatch
 from harness.recording.reader import Event
 from harness.recording.records import Frames, SecondRecord
+from harness.recording.timebase import TIME_RECORD, TimeBase
+from icd.messages import QUATERNION_LSB, FswAttitude
 
 LIBRARY = "messenger-hil recorder"
 FLUSH_WALL_S = 0.7      # plus a batch's BATCH_WALL_S: a crash loses under a second of wall time
@@ -38,10 +44,7 @@ CHUNK_BYTES = 4 << 20
 BATCH_FRAMES = 32
 BATCH_WALL_S = 0.25
 PROFILE_KEYS = {"profile_text": "toml", "profile_path": "path", "profile_name": "name"}
-
-
-def _ns(seconds: float) -> int:
-    return max(0, int(round(seconds * 1e9)))
+MESSAGE_PERIOD_MS = 10.0    # one S-SIRU message period: a pull-to-pull message step of 1
 
 
 def _version(dist: str) -> str:
@@ -81,14 +84,16 @@ def metadata_records(metadata: dict) -> dict[str, dict[str, str]]:
 class RunRecorder:
     """Writes one run: SecondRecords, events and metadata."""
 
-    def __init__(self, path: str | Path, metadata: dict):
+    def __init__(self, path: str | Path, metadata: dict, time_base: TimeBase = TimeBase()):
         self.path = Path(path)
+        self.time = time_base
         self._file = open(self.path, "wb")
         # chunks are cut by flush() between records only (chunk_size never reached)
         self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
-        for name, record in metadata_records(metadata).items():
+        for name, record in {**metadata_records(metadata), TIME_RECORD: time_base.metadata()}.items():
             self._writer.add_metadata(name, record)
+        self._last_pull: tuple[int, int] | None = None     # (second, message index) of the last truth pull
         self._channels: dict[str, int] = {}
         self._encoders: dict[type, MessageEncoder] = {}
         self._pending_bytes = 0
@@ -107,21 +112,25 @@ class RunRecorder:
             known = self._channels[topic] = self._writer.register_channel(topic, message_encoding, schema_id)
         return known
 
-    def _add(self, channel: int, log_s: float, data: bytes, sequence: int, wall_ns: int) -> None:
-        self._writer.add_message(channel, _ns(log_s), data, wall_ns, sequence)
+    def _add(self, channel: int, met: float, data: bytes, sequence: int) -> None:
+        t = self.time.log_time(met)
+        self._writer.add_message(channel, t, data, t, sequence)
         self._pending_bytes += len(data)
 
-    def _block(self, topic: str, layout: BlockLayout, first: int, counts: list[int], wall_ns: int,
-               records: np.ndarray, data=()) -> None:
+    def _block(self, topic: str, layout: BlockLayout, first: int, counts: list[int], records: np.ndarray,
+               data=()) -> None:
         if len(records):
             channel = self._channels.get(topic) or self._channel(topic, layout.name, ENCODING, layout.schema, ENCODING)
-            self._add(channel, float(first), layout.encode(first, counts, records, data), first, wall_ns)
+            self._add(channel, float(first), layout.encode(first, counts, records, data), first)
 
-    def _json(self, topic: str, title: str, schema, log_s: float, sequence: int, wall_ns: int, row: bytes) -> None:
+    def _json(self, topic: str, title: str, schema, met: float, sequence: int, row: bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._channel(topic, title, "jsonschema", schema, "json")
-        self._add(channel, log_s, row, sequence, wall_ns)
+        self._add(channel, met, row, sequence)
+
+    def _well_known(self, topic: str, schema_name: str, met: float, sequence: int, row: bytes) -> None:
+        self._json(topic, schema_name, lambda: fv.well_known_schema(schema_name), met, sequence, row)
 
     # --- records ------------------------------------------------------------------------
     def write(self, record: SecondRecord) -> None:
@@ -147,27 +156,61 @@ class RunRecorder:
         if not self._batch:
             return
         b, self._batch = RecordBatch(self._batch), []
-        first, wall = b.records[0].second, time.time_ns()
+        first = b.records[0].second
         per = lambda get: [len(get(r)) for r in b.records]          # noqa: E731  rows per frame
+        steps = iter(self._pull_steps(b) if b.truths else [])
         if b.truths:
-            self._truth(b, first, wall)
+            self._truth(b, first)
         for topic, direction in (("/bus/down/frames", "down"), ("/bus/up/frames", "up")):
-            self._frames(topic, [getattr(r, direction) for r in b.records], first, wall)
-        self._block("/bus/imu_pull", BLOCK_TOPICS["/bus/imu_pull"], first, per(lambda r: r.pulls), wall, b.pulls)
+            self._frames(topic, [getattr(r, direction) for r in b.records], first)
+        self._block("/bus/imu_pull", BLOCK_TOPICS["/bus/imu_pull"], first, per(lambda r: r.pulls), b.pulls)
         for name in ("ast1", "ast2"):
             if any(name in r.trackers for r in b.records):
                 self._block(f"/bus/{name}", BLOCK_TOPICS[f"/bus/{name}"], first,
-                            per(lambda r: r.trackers.get(name, ())), wall, b.trackers(name))
-        self._block("/fsw/sample", BLOCK_TOPICS["/fsw/sample"], first, per(lambda r: r.samples), wall, b.samples)
-        self._block("/run/pacing", BLOCK_TOPICS["/run/pacing"], first, per(lambda r: r.pacing), wall, b.pacing)
-        for r in b.records:
+                            per(lambda r: r.trackers.get(name, ())), b.trackers(name))
+        sample_counts = per(lambda r: r.samples)
+        self._block("/fsw/sample", BLOCK_TOPICS["/fsw/sample"], first, sample_counts, b.samples)
+        self._block("/run/pacing", BLOCK_TOPICS["/run/pacing"], first, per(lambda r: r.pacing), b.pacing)
+        envelopes = (fv.sample_envelopes([r.second for r in b.records], sample_counts, b.samples) if len(b.samples)
+                     else [None] * len(b.records))
+        for r, envelope in zip(b.records, envelopes):
             if r.truth is not None:
-                self._json(TRUTH_SECOND, "truth.second", lambda: object_schema("truth.second", SECOND_COLS),
-                           float(r.second), r.second, wall, _second_row(r.truth))
+                self._truth_rows(r, next(steps))
             for topic, met, message in r.messages:
-                self._message(topic, message, met, r.second, wall)
+                self._message(topic, message, met, r.second)
+            if envelope is not None:
+                self._json(SAMPLE_ENVELOPE, "fsw.sample_envelope",
+                           lambda: object_schema("fsw.sample_envelope", fv.ENVELOPE_COLS), r.second + 1.0, r.second,
+                           envelope)
 
-    def _frames(self, topic: str, parts: list[Frames], first: int, wall: int) -> None:
+    def _truth_rows(self, r: SecondRecord, steps: tuple[float, float]) -> None:
+        t = r.truth
+        self._json(TRUTH_SECOND, "truth.second", lambda: object_schema("truth.second", SECOND_COLS),
+                   float(r.second), r.second, _second_row(t, steps))
+        if len(t.att_met):
+            met = float(t.att_met[-1])
+            self._well_known(TRUTH_TF, fv.FRAME_TRANSFORM_SCHEMA, met, r.second,
+                             fv.frame_transform_row(self.time, met, fv.BODY_TRUTH, t.att_q[-1]))
+
+    def _pull_steps(self, b: RecordBatch) -> list[tuple[float, float]]:
+        """(min, max) per truth frame of the true message step from the previous pull, in ms
+        (NaN for a frame whose only pull is the run's first)."""
+        index = b.pull_index
+        prev = self._last_pull[1] if self._last_pull and self._last_pull[0] == b.truths[0].second - 1 else None
+        steps = np.diff(index, prepend=index[:1] if prev is None else [prev]).astype(float) * MESSAGE_PERIOD_MS
+        if prev is None and len(steps):
+            steps[0] = np.nan
+        if len(index):
+            self._last_pull = (b.truths[-1].second, int(index[-1]))
+        edges = np.concatenate([[0], np.cumsum(b.pull_counts)]).tolist()
+        out = []
+        for a, z in zip(edges[:-1], edges[1:]):
+            part = steps[a:z]
+            part = part[np.isfinite(part)]
+            out.append((float(part.min()), float(part.max())) if len(part) else (math.nan, math.nan))
+        return out
+
+    def _frames(self, topic: str, parts: list[Frames], first: int) -> None:
         frames = Frames.concat(parts)
         if not len(frames):
             return
@@ -175,14 +218,19 @@ class RunRecorder:
         rows["can_id"], rows["length"] = frames.can_id, np.fromiter(map(len, frames.data), np.int64, len(frames))
         rows["met"], rows["imu_clock"], rows["wall"], rows["fault"] = (frames.met, frames.imu_clock, frames.wall,
                                                                       frames.fault)
-        self._block(topic, FRAMES, first, [len(p) for p in parts], wall, rows, frames.data)
+        self._block(topic, FRAMES, first, [len(p) for p in parts], rows, frames.data)
 
-    def _message(self, topic: str, message, met: float, seq: int, wall: int) -> None:
+    def _message(self, topic: str, message, met: float, seq: int) -> None:
         cls = type(message)
         encoder = self._encoders.get(cls) or self._encoders.setdefault(cls, MessageEncoder(cls))
-        self._json(topic, cls.NAME, lambda: message_schema(cls), met, seq, wall, encoder.encode(message))
+        self._json(topic, cls.NAME, lambda: message_schema(cls), met, seq, encoder.encode(message))
+        if cls is FswAttitude:
+            q = [v * QUATERNION_LSB for v in message.q]
+            if fv.plausible_rotation(q):
+                self._well_known(FSW_TF, fv.FRAME_TRANSFORM_SCHEMA, met, seq,
+                                 fv.frame_transform_row(self.time, message.epoch, fv.BODY_ESTIMATE, q))
 
-    def _truth(self, b: RecordBatch, first: int, wall: int) -> None:
+    def _truth(self, b: RecordBatch, first: int) -> None:
         counts = {"pulls": [0] * len(b.records), "msgs": [0] * len(b.records), "trk": [0] * len(b.records),
                   "att": [0] * len(b.records)}
         for i, r in enumerate(b.records):
@@ -212,7 +260,7 @@ class RunRecorder:
                                          ("/truth/imu_message", TRUTH_MESSAGES, msgs, "msgs"),
                                          ("/truth/tracker", TRUTH_TRACKERS, trk, "trk"),
                                          ("/truth/attitude", TRUTH_ATTITUDE, att, "att")):
-            self._block(topic, layout, first, counts[key], wall, rows)
+            self._block(topic, layout, first, counts[key], rows)
 
     def event(self, kind: str, met: float, sequence: int = 0, **details) -> None:
         """A run event (fsw_ready, fsw_crash, link_dead, interrupted, stopped, ...), flushed at once."""
@@ -220,7 +268,8 @@ class RunRecorder:
         self.events.append(Event(kind, float(met), json.loads(json.dumps(row["details"], default=str))))
         self._write_batch()                       # an event follows the frames it comes after
         self._json(EVENTS, "run.event", lambda: object_schema("event", EVENT_COLS, EVENT_EXTRA), met, sequence,
-                   time.time_ns(), json.dumps(row, default=str).encode())
+                   json.dumps(row, default=str).encode())
+        self._well_known(RUN_LOG, fv.LOG_SCHEMA, met, sequence, fv.log_row(self.time, kind, float(met), row["details"]))
         self.flush()
 
     # --- chunks and end ------------------------------------------------------------------------
@@ -253,13 +302,16 @@ class RunRecorder:
 
 
 _SECOND_ROW = ('{"second":%d,"messages":%d,"stale":%d,"skipped":%d,"gyro_bias_deg_h":[%r,%r,%r,%r],'
-               '"bias_body_deg_h":[%r,%r,%r],"ast2_rel_misalignment_arcsec":[%r,%r,%r]}')
+               '"bias_body_deg_h":[%r,%r,%r],"ast2_rel_misalignment_arcsec":[%r,%r,%r],'
+               '"pull_dt_min_ms":%r,"pull_dt_max_ms":%r,"rate":[%r,%r,%r]}')
 
 
-def _second_row(t) -> bytes:
+def _second_row(t, steps: tuple[float, float]) -> bytes:
+    rate = np.asarray(t.att_rate, float).reshape(-1, 3)
     floats = [*np.asarray(t.gyro_bias_deg_h, float).reshape(4).tolist(),
               *np.asarray(t.bias_body_deg_h, float).reshape(3).tolist(),
-              *np.asarray(t.ast2_rel_misalignment_arcsec, float).reshape(3).tolist()]
+              *np.asarray(t.ast2_rel_misalignment_arcsec, float).reshape(3).tolist(), *steps,
+              *(rate[-1].tolist() if len(rate) else [math.nan] * 3)]
     if not math.isfinite(sum(floats)):
         floats = [Raw(num(v)) for v in floats]
     return (_SECOND_ROW % (int(t.second), int(t.messages_in_second), int(np.count_nonzero(t.pull_stale)),

@@ -86,3 +86,8 @@ def sample_envelopes(seconds: list[int], counts: list[int], samples: np.ndarray)
             values = [Raw(num(v)) for v in values]
         rows[i] = (_ENVELOPE_ROW % (seconds[i], int(n[i]), *values)).encode()
     return rows
+
+
+def layout_path() -> Path:
+    """The shipped Foxglove layout (docs/foxglove/messenger-hil-layout.json, installed with the package)."""
+    return Path(__file__).parents[1] / "foxglove" / "messenger-hil-layout.json"

@@ -41,14 +41,15 @@ class BlockLayout:
             return self.dtype
         return np.dtype(self.dtype.descr + [(self.bytes_field, "u1", (width,))] if width else self.dtype.descr)
 
-    def encode(self, first_second: int, counts: Sequence[int], records: np.ndarray, data: Sequence[bytes] = ()) -> bytes:
+    def encode(self, first_second: int, counts: Sequence[int], records: np.ndarray, data: Sequence[bytes] = (),
+               lengths: np.ndarray | None = None) -> bytes:
         """records: (sum(counts),) of self.dtype, counts[i] of them for major frame first_second + i;
-        data: one bytes per row for the bytes field."""
+        data: one bytes per row for the bytes field (lengths: len() of each, if known)."""
         rows = len(records)
         matrix = np.ascontiguousarray(records).view(np.uint8).reshape(rows, self.dtype.itemsize)
         width = 0
         if self.bytes_field is not None and len(data):
-            padded = padded_bytes(data)
+            padded = padded_bytes(data, lengths)
             width = padded.shape[1]
             matrix = np.hstack([matrix, padded])
         return (_HEADER.pack(first_second, len(counts)) + np.asarray(counts, "<u4").tobytes() + _WIDTH.pack(width)
@@ -97,12 +98,17 @@ def _field(name: str, spec, units: dict, docs: dict) -> dict:
             "unit": units.get(name, ""), "doc": docs.get(name, "")}
 
 
-def padded_bytes(data: Sequence[bytes]) -> np.ndarray:
-    """(rows, width) uint8: each bytes object zero padded to the longest (one join, one scatter)."""
-    lengths = np.fromiter(map(len, data), np.int64, len(data))
+def padded_bytes(data: Sequence[bytes], lengths: np.ndarray | None = None) -> np.ndarray:
+    """(rows, width) uint8: each bytes object zero padded to the longest. Rows of one length are
+    copied as one block (a link has a handful of frame lengths): cheaper than a masked scatter."""
+    if lengths is None:
+        lengths = np.fromiter(map(len, data), np.int64, len(data))
     width = int(lengths.max()) if len(data) else 0
     out = np.zeros((len(data), width), np.uint8)
-    out[np.arange(width) < lengths[:, None]] = np.frombuffer(b"".join(data), np.uint8)
+    for size in np.unique(lengths).tolist():
+        rows = np.flatnonzero(lengths == size)
+        if size:
+            out[rows, :size] = np.frombuffer(b"".join([data[i] for i in rows.tolist()]), np.uint8).reshape(-1, size)
     return out
 
 

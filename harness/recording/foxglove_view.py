@@ -18,12 +18,14 @@ import numpy as np
 
 from harness.recording.json_rows import Col, Raw, num
 from harness.recording.timebase import TimeBase
-from icd.messages import SAMPLE_RATE_VALID
+from icd.bulk import empty
+from icd.messages import SAMPLE_RATE_VALID, FswSample
 
 SCHEMAS = Path(__file__).with_name("foxglove_schemas")
 LOG_SCHEMA = "foxglove.Log"
 FRAME_TRANSFORM_SCHEMA = "foxglove.FrameTransform"
 INERTIAL, BODY_TRUTH, BODY_ESTIMATE = "inertial", "body_truth", "body_estimate"
+MESSAGE_PERIOD_MS = 10.0      # one S-SIRU message period: a pull-to-pull message step of 1
 
 # foxglove.LogLevel: 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL
 INFO, WARNING, ERROR = 2, 3, 4
@@ -47,10 +49,11 @@ def well_known_schema(name: str) -> bytes:
     return (SCHEMAS / f"{name.removeprefix('foxglove.')}.json").read_bytes()
 
 
-def frame_transform_row(time: TimeBase, met: float, child: str, q) -> bytes:
+def frame_transform_row(time: TimeBase, met: float, child: str, q: list[float]) -> bytes:
     """q_BI (x, y, z, w; R(q) maps body to inertial) is the body frame's orientation in the
-    inertial frame, which is what FrameTransform.rotation holds for parent inertial, child body."""
-    return (_TF_ROW % (*time.stamp(met), child, *map(float, q))).encode()
+    inertial frame, which is what FrameTransform.rotation holds for parent inertial, child body.
+    q: Python floats (%r of a numpy float is not JSON)."""
+    return (_TF_ROW % (*time.stamp(met), child, *q)).encode()
 
 
 def plausible_rotation(q) -> bool:
@@ -67,24 +70,71 @@ def log_row(time: TimeBase, kind: str, met: float, details: dict) -> bytes:
                       default=str).encode()
 
 
+def pull_step_envelopes(index: np.ndarray, counts: np.ndarray, prev: int | None) -> list[list[float]]:
+    """[min, max] per truth frame of the true message step between consecutive pulls, in ms of
+    nominal message period (0 stale, 10, 20 one skipped); the run's first pull has no step."""
+    steps = np.diff(index, prepend=index[:1] if prev is None else [prev]) * MESSAGE_PERIOD_MS
+    lo, hi = steps.copy(), steps
+    if prev is None:
+        lo[0], hi[0] = np.inf, -np.inf
+    return _envelope_rows(np.asarray(counts), lo, hi)
+
+
+def last_rows(att: np.ndarray, counts: list[int]) -> list[tuple[float, list[float], list[float]] | None]:
+    """(met, q, rate) of each frame's last 10 Hz truth attitude row (None for a frame without)."""
+    ends = np.cumsum(counts) - 1
+    have = np.asarray(counts) > 0
+    rows = att[ends[have]]
+    found = iter(zip(rows["met"].tolist(), rows["q"].tolist(), rows["rate"].tolist()))
+    return [next(found) if h else None for h in have.tolist()]
+
+
+def _envelope_rows(counts: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[list[float]]:
+    """Per frame [min of lo, max of hi] over its rows; NaN where it has none (or only +-inf)."""
+    out = [[math.nan, math.nan] for _ in range(len(counts))]
+    have = np.flatnonzero(counts)
+    if len(have):
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[have]
+        mins, maxs = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
+        for i, a, z in zip(have.tolist(), mins.tolist(), maxs.tolist()):
+            out[i] = [a if math.isfinite(a) else math.nan, z if math.isfinite(z) else math.nan]
+    return out
+
+
+def _dt_and_rate(dtype: np.dtype) -> np.dtype:
+    """A view of FSW_SAMPLE records as one (4,) float32 field: dt then rate x, y, z (adjacent in
+    the ICD layout), so that the columns come out in one strided copy."""
+    (at, rate_at) = dtype.fields["dt"][1], dtype.fields["rate"][1]
+    assert rate_at == at + 4, "FSW_SAMPLE: rate must follow dt"
+    return np.dtype({"names": ["v"], "formats": [("<f4", (4,))], "offsets": [at], "itemsize": dtype.itemsize})
+
+
+_SAMPLE_VIEW = _dt_and_rate(empty(FswSample, 0).dtype)
+
+
 def sample_envelopes(seconds: list[int], counts: list[int], samples: np.ndarray) -> list[bytes | None]:
-    """One envelope row per major frame (None where the FSW sent no sample with a rate):
-    min and max of dt and of each rate axis, one set of numpy calls for the whole batch."""
-    frame = np.repeat(np.arange(len(counts)), counts)
-    valid = (samples["flags"] & SAMPLE_RATE_VALID) != 0
-    frame, dt, rate = frame[valid], samples["dt"][valid].astype(float) * 1e3, samples["rate"][valid].astype(float)
-    n = np.bincount(frame, minlength=len(counts))
-    if not len(frame):
-        return [None] * len(counts)
-    starts = np.concatenate([[0], np.cumsum(n)[:-1]])[n > 0]
-    lo = np.column_stack([np.minimum.reduceat(dt, starts), np.minimum.reduceat(rate, starts)])
-    hi = np.column_stack([np.maximum.reduceat(dt, starts), np.maximum.reduceat(rate, starts)])
+    """One envelope row per major frame (None where the FSW sent no sample with a rate): min and
+    max of dt and of each rate axis over the samples with a rate, one set of numpy calls per batch."""
+    cols = np.ascontiguousarray(samples.view(_SAMPLE_VIEW)["v"].T)       # (4, rows) float32
+    invalid = np.flatnonzero((samples["flags"] & SAMPLE_RATE_VALID) == 0)
+    lo, hi = cols.copy(), cols
+    lo[:, invalid], hi[:, invalid] = np.inf, -np.inf
+    counts_a = np.asarray(counts)
+    edges = np.cumsum(counts_a)
+    valid = counts_a - np.bincount(np.searchsorted(edges, invalid, side="right"), minlength=len(counts))[:len(counts)]
+    have = np.flatnonzero(counts_a)
     rows: list[bytes | None] = [None] * len(counts)
-    for i, mins, maxs in zip(np.flatnonzero(n).tolist(), lo.tolist(), hi.tolist()):
-        values = [mins[0], maxs[0], *mins[1:], *maxs[1:]]
-        if not math.isfinite(sum(values)):
-            values = [Raw(num(v)) for v in values]
-        rows[i] = (_ENVELOPE_ROW % (seconds[i], int(n[i]), *values)).encode()
+    if not len(have):
+        return rows
+    starts = (edges - counts_a)[have]
+    mins = np.minimum.reduceat(lo, starts, axis=1).T.tolist()
+    maxs = np.maximum.reduceat(hi, starts, axis=1).T.tolist()
+    for i, a, z in zip(have.tolist(), mins, maxs):
+        if valid[i]:
+            values = [a[0] * 1e3, z[0] * 1e3, *a[1:], *z[1:]]
+            if not math.isfinite(sum(values)):
+                values = [Raw(num(v)) for v in values]
+            rows[i] = (_ENVELOPE_ROW % (seconds[i], int(valid[i]), *values)).encode()
     return rows
 
 

@@ -20,7 +20,7 @@ import math
 import platform
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -44,7 +44,6 @@ CHUNK_BYTES = 4 << 20
 BATCH_FRAMES = 32
 BATCH_WALL_S = 0.25
 PROFILE_KEYS = {"profile_text": "toml", "profile_path": "path", "profile_name": "name"}
-MESSAGE_PERIOD_MS = 10.0    # one S-SIRU message period: a pull-to-pull message step of 1
 
 
 def _version(dist: str) -> str:
@@ -118,10 +117,10 @@ class RunRecorder:
         self._pending_bytes += len(data)
 
     def _block(self, topic: str, layout: BlockLayout, first: int, counts: list[int], records: np.ndarray,
-               data=()) -> None:
+               data=(), lengths: np.ndarray | None = None) -> None:
         if len(records):
             channel = self._channels.get(topic) or self._channel(topic, layout.name, ENCODING, layout.schema, ENCODING)
-            self._add(channel, float(first), layout.encode(first, counts, records, data), first)
+            self._add(channel, float(first), layout.encode(first, counts, records, data, lengths), first)
 
     def _json(self, topic: str, title: str, schema, met: float, sequence: int, row: bytes) -> None:
         channel = self._channels.get(topic)
@@ -158,9 +157,7 @@ class RunRecorder:
         b, self._batch = RecordBatch(self._batch), []
         first = b.records[0].second
         per = lambda get: [len(get(r)) for r in b.records]          # noqa: E731  rows per frame
-        steps = iter(self._pull_steps(b) if b.truths else [])
-        if b.truths:
-            self._truth(b, first)
+        truth_rows = iter(self._truth(b, first) if b.truths else [])
         for topic, direction in (("/bus/down/frames", "down"), ("/bus/up/frames", "up")):
             self._frames(topic, [getattr(r, direction) for r in b.records], first)
         self._block("/bus/imu_pull", BLOCK_TOPICS["/bus/imu_pull"], first, per(lambda r: r.pulls), b.pulls)
@@ -175,7 +172,7 @@ class RunRecorder:
                      else [None] * len(b.records))
         for r, envelope in zip(b.records, envelopes):
             if r.truth is not None:
-                self._truth_rows(r, next(steps))
+                self._truth_rows(r, *next(truth_rows))
             for topic, met, message in r.messages:
                 self._message(topic, message, met, r.second)
             if envelope is not None:
@@ -183,54 +180,42 @@ class RunRecorder:
                            lambda: object_schema("fsw.sample_envelope", fv.ENVELOPE_COLS), r.second + 1.0, r.second,
                            envelope)
 
-    def _truth_rows(self, r: SecondRecord, steps: tuple[float, float]) -> None:
-        t = r.truth
+    def _truth_rows(self, r: SecondRecord, steps: list[float], last: tuple | None) -> None:
+        """/truth/second, then the truth's FrameTransform at its last 10 Hz row (met, q, rate)."""
         self._json(TRUTH_SECOND, "truth.second", lambda: object_schema("truth.second", SECOND_COLS),
-                   float(r.second), r.second, _second_row(t, steps))
-        if len(t.att_met):
-            met = float(t.att_met[-1])
-            self._well_known(TRUTH_TF, fv.FRAME_TRANSFORM_SCHEMA, met, r.second,
-                             fv.frame_transform_row(self.time, met, fv.BODY_TRUTH, t.att_q[-1]))
+                   float(r.second), r.second, _second_row(r.truth, steps, last[2] if last else _NO_RATE))
+        if last is not None:
+            self._well_known(TRUTH_TF, fv.FRAME_TRANSFORM_SCHEMA, last[0], r.second,
+                             fv.frame_transform_row(self.time, last[0], fv.BODY_TRUTH, last[1]))
 
-    def _pull_steps(self, b: RecordBatch) -> list[tuple[float, float]]:
-        """(min, max) per truth frame of the true message step from the previous pull, in ms
-        (NaN for a frame whose only pull is the run's first)."""
-        index = b.pull_index
-        prev = self._last_pull[1] if self._last_pull and self._last_pull[0] == b.truths[0].second - 1 else None
-        steps = np.diff(index, prepend=index[:1] if prev is None else [prev]).astype(float) * MESSAGE_PERIOD_MS
-        if prev is None and len(steps):
-            steps[0] = np.nan
-        if len(index):
-            self._last_pull = (b.truths[-1].second, int(index[-1]))
-        edges = np.concatenate([[0], np.cumsum(b.pull_counts)]).tolist()
-        out = []
-        for a, z in zip(edges[:-1], edges[1:]):
-            part = steps[a:z]
-            part = part[np.isfinite(part)]
-            out.append((float(part.min()), float(part.max())) if len(part) else (math.nan, math.nan))
-        return out
+    def _previous_pull(self, b: RecordBatch) -> int | None:
+        """The message index read by the pull before this batch's first (None at the run's start)."""
+        last, self._last_pull = self._last_pull, (b.truths[-1].second, int(b.pull_index[-1]))
+        return last[1] if last and last[0] == b.truths[0].second - 1 else None
 
     def _frames(self, topic: str, parts: list[Frames], first: int) -> None:
         frames = Frames.concat(parts)
         if not len(frames):
             return
         rows = np.zeros(len(frames), FRAMES.dtype)
-        rows["can_id"], rows["length"] = frames.can_id, np.fromiter(map(len, frames.data), np.int64, len(frames))
+        lengths = np.fromiter(map(len, frames.data), np.int64, len(frames))
+        rows["can_id"], rows["length"] = frames.can_id, lengths
         rows["met"], rows["imu_clock"], rows["wall"], rows["fault"] = (frames.met, frames.imu_clock, frames.wall,
                                                                       frames.fault)
-        self._block(topic, FRAMES, first, [len(p) for p in parts], rows, frames.data)
+        self._block(topic, FRAMES, first, [len(p) for p in parts], rows, frames.data, lengths)
 
     def _message(self, topic: str, message, met: float, seq: int) -> None:
         cls = type(message)
         encoder = self._encoders.get(cls) or self._encoders.setdefault(cls, MessageEncoder(cls))
         self._json(topic, cls.NAME, lambda: message_schema(cls), met, seq, encoder.encode(message))
         if cls is FswAttitude:
-            q = [v * QUATERNION_LSB for v in message.q]
+            q = [float(v) * QUATERNION_LSB for v in message.q]
             if fv.plausible_rotation(q):
                 self._well_known(FSW_TF, fv.FRAME_TRANSFORM_SCHEMA, met, seq,
                                  fv.frame_transform_row(self.time, message.epoch, fv.BODY_ESTIMATE, q))
 
-    def _truth(self, b: RecordBatch, first: int) -> None:
+    def _truth(self, b: RecordBatch, first: int) -> Iterator[tuple[list[float], tuple | None]]:
+        """The truth blocks of the batch; returns, per truth frame, what its JSON rows need."""
         counts = {"pulls": [0] * len(b.records), "msgs": [0] * len(b.records), "trk": [0] * len(b.records),
                   "att": [0] * len(b.records)}
         for i, r in enumerate(b.records):
@@ -261,6 +246,9 @@ class RunRecorder:
                                          ("/truth/tracker", TRUTH_TRACKERS, trk, "trk"),
                                          ("/truth/attitude", TRUTH_ATTITUDE, att, "att")):
             self._block(topic, layout, first, counts[key], rows)
+        steps = fv.pull_step_envelopes(b.pull_index, b.pull_counts, self._previous_pull(b)) if len(b.pull_index) \
+            else [[math.nan, math.nan]] * len(b.truths)
+        return zip(steps, fv.last_rows(att, [n for n, r in zip(counts["att"], b.records) if r.truth is not None]))
 
     def event(self, kind: str, met: float, sequence: int = 0, **details) -> None:
         """A run event (fsw_ready, fsw_crash, link_dead, interrupted, stopped, ...), flushed at once."""
@@ -306,12 +294,13 @@ _SECOND_ROW = ('{"second":%d,"messages":%d,"stale":%d,"skipped":%d,"gyro_bias_de
                '"pull_dt_min_ms":%r,"pull_dt_max_ms":%r,"rate":[%r,%r,%r]}')
 
 
-def _second_row(t, steps: tuple[float, float]) -> bytes:
-    rate = np.asarray(t.att_rate, float).reshape(-1, 3)
+_NO_RATE = [math.nan] * 3
+
+
+def _second_row(t, steps: list[float], rate: list[float]) -> bytes:
     floats = [*np.asarray(t.gyro_bias_deg_h, float).reshape(4).tolist(),
               *np.asarray(t.bias_body_deg_h, float).reshape(3).tolist(),
-              *np.asarray(t.ast2_rel_misalignment_arcsec, float).reshape(3).tolist(), *steps,
-              *(rate[-1].tolist() if len(rate) else [math.nan] * 3)]
+              *np.asarray(t.ast2_rel_misalignment_arcsec, float).reshape(3).tolist(), *steps, *rate]
     if not math.isfinite(sum(floats)):
         floats = [Raw(num(v)) for v in floats]
     return (_SECOND_ROW % (int(t.second), int(t.messages_in_second), int(np.count_nonzero(t.pull_stale)),

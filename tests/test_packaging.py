@@ -36,6 +36,11 @@ def test_the_installed_bench_is_the_wheel_not_the_checkout(venv, tmp_path):
                             capture_output=True, text=True).stdout.split()
     assert set(listed) == {p.stem for p in (ROOT / "profiles").glob("*.toml")}
     assert len(list((venv / "lib").glob("python*/site-packages/icd/messenger_hil.dbc"))) == 1
+    site = next((venv / "lib").glob("python*/site-packages"))
+    assert (site / "harness" / "foxglove" / "messenger-hil-layout.json").read_bytes() == \
+        (ROOT / "docs" / "foxglove" / "messenger-hil-layout.json").read_bytes()
+    assert {p.name for p in (site / "harness" / "recording" / "foxglove_schemas").iterdir()} >= \
+        {"Log.json", "FrameTransform.json", "NOTICE"}
 
 
 def test_hil_runs_a_shipped_profile_by_name_from_another_folder(venv, tmp_path):

@@ -20,11 +20,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from harness.recording import RunReader
+from harness.recording.json_rows import MessageEncoder
 from icd.framing import make_framing
 from icd.messages import SAMPLE_RATE_VALID, FswAttitude, message_types_by_id
 from test_recorder import decode_block
@@ -305,3 +307,17 @@ def test_the_shipped_layout_plots_only_what_a_real_run_records(run):
     titles = " ".join(cfg.get("foxglovePanelTitle", "") for cfg in config.values())
     for figure in ("dt between IMU messages", "messages per second", "Body rate", "Gyro bias"):
         assert figure in titles
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.integers(-2**31, 2**31 - 1), min_size=4, max_size=4))
+def test_fsw_attitude_q_is_written_in_floats_that_give_back_the_wire_integers(q):
+    """Any Q30 quaternion: the row holds q x 2^-30, decoding gives the integers again, and a row
+    from before (integers) reads as the same message."""
+    encoder = MessageEncoder(FswAttitude)
+    message = FswAttitude(9, 7, 0, 1, 0, 10.0, tuple(q), (0.5, 0.0, -0.25), (0.0, 1.0, 2.0))
+    data = encoder.encode(message)
+    row = json.loads(data)
+    assert row["q"] == [v / 2**30 for v in q] and all(isinstance(v, float) for v in row["q"])
+    assert encoder.decode(data) == message
+    assert encoder.decode(json.dumps({**row, "q": q}).encode()) == message

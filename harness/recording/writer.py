@@ -85,7 +85,7 @@ class RunRecorder:
 
     def __init__(self, path: str | Path, metadata: dict, time_base: TimeBase = TimeBase()):
         self.path = Path(path)
-        self.time = time_base
+        self.time_base = time_base
         self._file = open(self.path, "wb")
         # chunks are cut by flush() between records only (chunk_size never reached)
         self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.ZSTD)
@@ -112,7 +112,7 @@ class RunRecorder:
         return known
 
     def _add(self, channel: int, met: float, data: bytes, sequence: int) -> None:
-        t = self.time.log_time(met)
+        t = self.time_base.log_time(met)
         self._writer.add_message(channel, t, data, t, sequence)
         self._pending_bytes += len(data)
 
@@ -186,7 +186,7 @@ class RunRecorder:
                    float(r.second), r.second, _second_row(r.truth, steps, last[2] if last else _NO_RATE))
         if last is not None:
             self._well_known(TRUTH_TF, fv.FRAME_TRANSFORM_SCHEMA, last[0], r.second,
-                             fv.frame_transform_row(self.time, last[0], fv.BODY_TRUTH, last[1]))
+                             fv.frame_transform_row(self.time_base, last[0], fv.BODY_TRUTH, last[1]))
 
     def _previous_pull(self, b: RecordBatch) -> int | None:
         """The message index read by the pull before this batch's first (None at the run's start)."""
@@ -212,7 +212,7 @@ class RunRecorder:
             q = [float(v) * QUATERNION_LSB for v in message.q]
             if fv.plausible_rotation(q):
                 self._well_known(FSW_TF, fv.FRAME_TRANSFORM_SCHEMA, met, seq,
-                                 fv.frame_transform_row(self.time, message.epoch, fv.BODY_ESTIMATE, q))
+                                 fv.frame_transform_row(self.time_base, message.epoch, fv.BODY_ESTIMATE, q))
 
     def _truth(self, b: RecordBatch, first: int) -> Iterator[tuple[list[float], tuple | None]]:
         """The truth blocks of the batch; returns, per truth frame, what its JSON rows need."""
@@ -257,7 +257,8 @@ class RunRecorder:
         self._write_batch()                       # an event follows the frames it comes after
         self._json(EVENTS, "run.event", lambda: object_schema("event", EVENT_COLS, EVENT_EXTRA), met, sequence,
                    json.dumps(row, default=str).encode())
-        self._well_known(RUN_LOG, fv.LOG_SCHEMA, met, sequence, fv.log_row(self.time, kind, float(met), row["details"]))
+        self._well_known(RUN_LOG, fv.LOG_SCHEMA, met, sequence,
+                         fv.log_row(self.time_base, kind, float(met), row["details"]))
         self.flush()
 
     # --- chunks and end ------------------------------------------------------------------------

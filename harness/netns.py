@@ -7,6 +7,7 @@ is verified to hold nothing but `lo` before anything is sent. The FSW child inhe
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 import signal
@@ -65,6 +66,13 @@ def require_private() -> None:
         raise NetnsError(f"network namespace is not private: interfaces {names}")
 
 
+def _terminate_with_parent() -> None:
+    """In the child before exec: SIGTERM when the process outside dies, even by SIGKILL, so the run
+    inside stops at its next safe point (recording finished, FSW ended) instead of running on."""
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
 def reexec_in_private_netns(argv: Sequence[str]) -> int:
     """Run `python -m harness.cli ARGV` under `unshare -rn`; return its exit code."""
     return run_in_private_netns("harness.cli", argv)
@@ -80,7 +88,8 @@ def run_in_private_netns(module: str, argv: Sequence[str]) -> int:
         raise NetnsError("cannot create a private network namespace (`unshare -rn` not permitted); "
                          "configure a python-can interface instead (CAN_INTERFACE or --can-interface)")
     env = dict(os.environ, **{NETNS_ENV: "1"})
-    child = subprocess.Popen(["unshare", "-rn", sys.executable, "-m", module, *argv], env=env)
+    child = subprocess.Popen(["unshare", "-rn", sys.executable, "-m", module, *argv], env=env,
+                             preexec_fn=_terminate_with_parent)
     if threading.current_thread() is not threading.main_thread():
         return child.wait()              # signal handlers belong to the main thread
 

@@ -5,6 +5,7 @@ never from the runner's bookkeeping.
 """
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import signal
@@ -327,3 +328,51 @@ def test_serial_and_can_give_identical_fsw_outputs(tmp_path, serial_runs):
     assert can.batch.samples.tobytes() == serial.batch.samples.tobytes()
     for cls in (FswSecond, FswAttitude, FswAttitudeCov):
         assert [m.encode() for m in can.messages(cls)] == [m.encode() for m in serial.messages(cls)], cls.NAME
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Pids whose command line holds text (ours: the run's own output folder)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and int(entry.name) != os.getpid():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    found.append(int(entry.name))
+            except OSError:
+                pass
+    return found
+
+
+def _descendants(pid: int) -> list[int]:
+    try:
+        children = [int(c) for t in Path(f"/proc/{pid}/task").iterdir()
+                    for c in (t / "children").read_text().split()]
+    except OSError:
+        return []
+    return children + [d for c in children for d in _descendants(c)]
+
+
+@needs_unshare
+def test_sigkill_of_hil_outside_the_namespace_ends_the_run_inside(tmp_path):
+    """The harness re-executed in the private namespace, and its FSW, stop when the `hil` the user
+    started is SIGKILLed; the recording is finished and the run says it was interrupted."""
+    (tmp_path / "p.toml").write_text(PROFILE_TOML)
+    outer = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--link", "can",
+                              "--clock", "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
+                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(2.0)
+    inside = [p for p in _processes_naming(str(tmp_path)) if p != outer.pid]
+    left = inside + [d for p in inside for d in _descendants(p)]
+    assert inside and len(left) >= 2                     # the harness inside and its FSW
+    outer.kill()
+    outer.wait()
+    deadline = time.monotonic() + 20
+    while any(Path(f"/proc/{p}").exists() for p in left) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in left if Path(f"/proc/{p}").exists()]
+    data = load(tmp_path / "run.mcap")
+    assert data.complete and "interrupted" in data.event_kinds()
+    assert "interrupted" in json.loads((tmp_path / "summary.json").read_text())["broken"]

@@ -1,0 +1,101 @@
+"""Truth at arbitrary instants of the recent past: what the IMU emulator samples, as numpy arrays.
+
+Kept per cycle end: q, w, th, v (rigid_body's layout) and c = integral of w x (w x r_imu). Between two cycle ends the body rate is
+linear (the torques are held over a cycle, so w' is constant to first order), th and c are cubic
+Hermite in their values and derivatives at both ends (continuous, exact at the ends), and
+q(t) = q_k exp(th(t) - th_k) (coning within one cycle neglected: |w x w'| dt^3 / 12). The CoM's
+specific force is piecewise constant in body axes between valve transitions, so its integral is
+exact; the IMU at r adds w' x r + w x (w x r), whose integral is (w(t) - w(t0)) x r + c(t).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dynamics.rigid_body import TH, V, W
+
+C = 13         # a history row: the state's q, w, th, v, then c
+
+
+@dataclass
+class SampledTruth:
+    met: np.ndarray
+    q_bi: np.ndarray           # (n, 4) scalar last, w >= 0
+    omega_b: np.ndarray        # (n, 3) rad/s
+    body_angle_b: np.ndarray   # (n, 3) rad, integral of omega_b since the start
+    accel_imu_b: np.ndarray    # (n, 3) m/s^2, non-gravitational specific force at the IMU
+    dv_imu_b: np.ndarray       # (n, 3) m/s, its integral in body axes since the start (what a
+                               #   strapdown accelerometer accumulates)
+    dv_inertial: np.ndarray    # (n, 3) m/s, the CoM's velocity change from thrust (linear between cycle ends)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.cross(a, b)
+
+
+def _hermite(s: np.ndarray, dt: np.ndarray, y0, y1, d0, d1) -> np.ndarray:
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1)[:, None] * y0 + ((s3 - 2 * s2 + s) * dt)[:, None] * d0
+            + (3 * s2 - 2 * s3)[:, None] * y1 + ((s3 - s2) * dt)[:, None] * d1)
+
+
+class TruthHistory:
+    def __init__(self, t0: float, row0: tuple, imu_position_m, history_s: float, cycle_s: float) -> None:
+        self.r = np.array(imu_position_m, float)
+        self.omega0 = np.array(row0[W:W + 3], float)
+        self.keep = max(2, int(round(history_s / cycle_s)) + 1)
+        self.t: list[float] = [t0]
+        self.rows: list[tuple] = [row0]
+        self.forces: list[tuple[float, tuple, tuple]] = [(t0, (0.0,) * 3, (0.0,) * 3)]  # t, a_B, its integral at t
+
+    def add(self, t: float, row: tuple) -> None:
+        self.t.append(t)
+        self.rows.append(row)
+        if len(self.t) > 2 * self.keep:                  # amortised pruning
+            del self.t[:-self.keep], self.rows[:-self.keep]
+
+    def force_change(self, t: float, accel_b: tuple) -> None:
+        t_prev, a_prev, v_prev = self.forces[-1]
+        if accel_b == a_prev:
+            return
+        self.forces.append((t, accel_b, tuple(v + a * (t - t_prev) for v, a in zip(v_prev, a_prev))))
+        while len(self.forces) > 2 and self.forces[1][0] <= self.t[0]:
+            del self.forces[0]               # governs only times before the kept history
+
+    def state(self) -> tuple:
+        return list(self.t), list(self.rows), list(self.forces)
+
+    def restore(self, saved: tuple) -> None:
+        self.t, self.rows, self.forces = (list(x) for x in saved)
+
+    def sample(self, met) -> SampledTruth:
+        t = np.atleast_1d(np.asarray(met, float))
+        times, rows = np.array(self.t), np.array(self.rows)
+        if len(t) and (t.min() < times[0] or t.max() > times[-1]):
+            raise ValueError(f"sample times must lie in [{times[0]}, {times[-1]}] (history and integrated span)")
+        k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+        dt = times[k + 1] - times[k]
+        s = (t - times[k]) / dt
+        r0, r1 = rows[k], rows[k + 1]
+        w0, w1 = r0[:, W:W + 3], r1[:, W:W + 3]
+        omega = w0 + s[:, None] * (w1 - w0)
+        th = _hermite(s, dt, r0[:, TH:TH + 3], r1[:, TH:TH + 3], w0, w1)
+        g0, g1 = _cross(w0, _cross(w0, self.r)), _cross(w1, _cross(w1, self.r))
+        c = _hermite(s, dt, r0[:, C:C + 3], r1[:, C:C + 3], g0, g1)
+        q = (Rotation.from_quat(r0[:, :4]) * Rotation.from_rotvec(th - r0[:, TH:TH + 3])).as_quat()
+        wdot = (w1 - w0) / dt[:, None]
+        a_cm, v_cm = self._cm(t)
+        accel = a_cm + _cross(wdot, self.r) + _cross(omega, _cross(omega, self.r))
+        dv = v_cm + _cross(omega - self.omega0, self.r) + c
+        dv_i = r0[:, V:V + 3] + s[:, None] * (r1[:, V:V + 3] - r0[:, V:V + 3])
+        return SampledTruth(t, np.where(q[:, 3:] < 0, -q, q), omega, th, accel, dv, dv_i)
+
+    def _cm(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """CoM specific force (body) and its exact integral at t: piecewise constant / linear."""
+        tb = np.array([f[0] for f in self.forces])
+        a = np.array([f[1] for f in self.forces], float).reshape(-1, 3)
+        v = np.array([f[2] for f in self.forces], float).reshape(-1, 3)
+        j = np.clip(np.searchsorted(tb, t, side="right") - 1, 0, len(tb) - 1)
+        return a[j], v[j] + a[j] * (t - tb[j])[:, None]

@@ -65,10 +65,11 @@ class TruthHistory:
             del self.forces[0]               # governs only times before the kept history
 
     def state(self) -> tuple:
-        return list(self.t), list(self.rows), list(self.forces)
+        return self.omega0.copy(), list(self.t), list(self.rows), list(self.forces)
 
     def restore(self, saved: tuple) -> None:
-        self.t, self.rows, self.forces = (list(x) for x in saved)
+        omega0, t, rows, forces = saved
+        self.omega0, self.t, self.rows, self.forces = omega0.copy(), list(t), list(rows), list(forces)
 
     def sample(self, met) -> SampledTruth:
         t = np.atleast_1d(np.asarray(met, float))

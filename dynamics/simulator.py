@@ -56,6 +56,7 @@ class CycleTruth:
 class DynamicsState:
     """Everything step(), sample() and read_tachometers() depend on: restore() continues
     bit-identically."""
+    t0: float
     k: int
     y: tuple
     c: tuple
@@ -162,10 +163,10 @@ class Dynamics:
 
     # --- snapshot ------------------------------------------------------------------------------
     def snapshot(self) -> DynamicsState:
-        return DynamicsState(self.k, self.y, self.c, self.valves.state.copy(), self.tach.last, self.history.state())
+        return DynamicsState(self.t0, self.k, self.y, self.c, self.valves.state.copy(), self.tach.last, self.history.state())
 
     def restore(self, s: DynamicsState) -> None:
-        self.k, self.y, self.c, self.tach.last = s.k, s.y, s.c, s.tach_last
+        self.t0, self.k, self.y, self.c, self.tach.last = s.t0, s.k, s.y, s.c, s.tach_last
         self.speeds, self.g_last = self.wheel_speeds(), self._centripetal_accel(self.y)
         self.valves.restore(s.valves)
         self.history.restore(s.history)

@@ -9,10 +9,10 @@ exact; the IMU at r adds w' x r + w x (w x r), whose integral is (w(t) - w(t0)) 
 """
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dynamics.rigid_body import TH, V, W
 
@@ -32,7 +32,21 @@ class SampledTruth:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.cross(a, b)
+    """Row-wise a x b (np.cross costs ten times more on these small arrays)."""
+    a, b = np.broadcast_arrays(a, b)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def _times_exp(q: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """q (x) exp(rotvec / 2), scalar last, row-wise (scipy's Rotation costs more than the arithmetic)."""
+    angle = np.sqrt(np.sum(rotvec * rotvec, axis=1))
+    small = angle < 1e-6
+    k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
+    e, es = rotvec * k[:, None], np.cos(0.5 * angle)
+    qv, qs = q[:, :3], q[:, 3]
+    vec = qs[:, None] * e + es[:, None] * qv + _cross(qv, e)
+    return np.column_stack([vec, qs * es - np.sum(qv * e, axis=1)])
 
 
 def _hermite(s: np.ndarray, dt: np.ndarray, y0, y1, d0, d1) -> np.ndarray:
@@ -73,9 +87,13 @@ class TruthHistory:
 
     def sample(self, met) -> SampledTruth:
         t = np.atleast_1d(np.asarray(met, float))
-        times, rows = np.array(self.t), np.array(self.rows)
-        if len(t) and (t.min() < times[0] or t.max() > times[-1]):
-            raise ValueError(f"sample times must lie in [{times[0]}, {times[-1]}] (history and integrated span)")
+        if len(t) and (t.min() < self.t[0] or t.max() > self.t[-1]):
+            raise ValueError(f"sample times must lie in [{self.t[0]}, {self.t[-1]}] (history and integrated span)")
+        if len(self.t) < 2:
+            raise ValueError("no cycle integrated yet")
+        lo = min(max(0, bisect.bisect_right(self.t, t.min()) - 1), len(self.t) - 2) if len(t) else 0   # rows needed
+        hi = max(lo + 2, bisect.bisect_left(self.t, t.max()) + 1) if len(t) else lo + 2
+        times, rows = np.array(self.t[lo:hi]), np.array(self.rows[lo:hi])
         k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
         dt = times[k + 1] - times[k]
         s = (t - times[k]) / dt
@@ -85,7 +103,7 @@ class TruthHistory:
         th = _hermite(s, dt, r0[:, TH:TH + 3], r1[:, TH:TH + 3], w0, w1)
         g0, g1 = _cross(w0, _cross(w0, self.r)), _cross(w1, _cross(w1, self.r))
         c = _hermite(s, dt, r0[:, C:C + 3], r1[:, C:C + 3], g0, g1)
-        q = (Rotation.from_quat(r0[:, :4]) * Rotation.from_rotvec(th - r0[:, TH:TH + 3])).as_quat()
+        q = _times_exp(r0[:, :4], th - r0[:, TH:TH + 3])
         wdot = (w1 - w0) / dt[:, None]
         a_cm, v_cm = self._cm(t)
         accel = a_cm + _cross(wdot, self.r) + _cross(omega, _cross(omega, self.r))

@@ -125,6 +125,9 @@ class Dynamics:
         t0, t1 = self.t0 + self.k * dt, self.t0 + (self.k + 1) * dt
         u, y0 = self._saturate(cmd.wheel_torque_nm), self.y
         on = cmd.thruster_on_s if len(cmd.thruster_on_s) else self._no_thrusters
+        if len(u) != self.n or len(on) != len(self._no_thrusters):
+            raise ValueError(f"a command has {self.n} wheel torques and {len(self._no_thrusters)} on-times "
+                             "(none for all off)")
         if self.valves.busy() or any(on):
             self.valves.command(t0, on)
             y, (ex, ey, ez) = y0, self.ext0[:3]

@@ -225,6 +225,30 @@ def test_a_restored_snapshot_continues_bit_identically():
     assert np.array_equal(other.sample(t).dv_imu_b, dyn.sample(t).dv_imu_b)
 
 
+def test_a_command_of_the_wrong_size_is_refused():
+    dyn = Dynamics(messenger_like(), InitialState(T0))
+    with pytest.raises(ValueError, match="4 wheel torques"):
+        dyn.step(CycleCommand((0.0,) * 3))
+    with pytest.raises(ValueError, match="4 on-times"):
+        dyn.step(CycleCommand((0.0,) * 4, (0.02,)))
+
+
 def test_a_coulomb_band_too_narrow_for_the_step_is_refused():
     with pytest.raises(ValueError, match="Coulomb band"):
         DynamicsParams(body=body(), wheels=(wheel_y(coulomb_nm=1e-3, coulomb_band_rad_s=1e-4),))
+
+
+def test_sampling_between_cycle_ends_agrees_with_an_integration_on_a_finer_grid():
+    """Torque-free tumble with spinning wheels: sample() of a 20 ms run at the mid-cycles against
+    the cycle ends of a 10 ms run with 4 substeps (a different, finer integration)."""
+    def craft(cycle_s, substeps):
+        p = messenger_like(cycle_s=cycle_s, substeps=substeps, thrusters=())
+        return Dynamics(p, InitialState(T0, omega_b=(0.01, 0.02, -0.015), wheel_speed_rad_s=(200.0, -90.0, 40.0, 5.0)))
+    coarse, fine = craft(0.02, 1), craft(0.01, 4)
+    run(coarse, 50, torque=(0.0,) * 4)
+    mids = [tr for tr in run(fine, 100, torque=(0.0,) * 4)][0::2]              # T0 + 0.01, 0.03, ...
+    s = coarse.sample([tr.met for tr in mids])
+    assert np.abs(s.omega_b - np.array([tr.omega_b for tr in mids])).max() < 1e-9
+    q_fine = np.array([tr.q_bi for tr in mids])
+    q_fine = np.where(q_fine[:, 3:] < 0, -q_fine, q_fine)
+    assert np.abs(s.q_bi - q_fine).max() < 1e-9

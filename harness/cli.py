@@ -47,6 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     _profile_argument(r)
     _fsw_arguments(r)
     r.add_argument("--seed", type=int, help="device seed (default: the profile's)")
+    r.add_argument("--tap", type=Path, metavar="FILE",
+                   help="CAN: also write every bus frame live through python-can (.blf .asc .log .csv ...)")
     _run_arguments(r, "out/<profile name>")
     _montecarlo_parser(command)
     p = command("report", "score a recorded run again (its profile is in the recording)")
@@ -195,7 +197,7 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         fsw=args.fsw_cmd or args.fsw, link=args.link, framing=_framing(args), clock=args.clock,
         seed=args.seed, duration=args.duration, out_dir=out_dir,
         serial_url=args.serial_url, fsw_serial_url=args.fsw_serial_url, can_interface=args.can_interface,
-        can_channel=args.can_channel, progress=not args.no_progress)
+        can_channel=args.can_channel, progress=not args.no_progress, tap=args.tap)
     try:
         result = run(profile, options)
     except ValueError as err:             # includes icd.transport.LinkConfigError
@@ -212,6 +214,8 @@ def _link_problem(args: argparse.Namespace) -> str | None:
         return "--serial-url needs --link serial"
     if args.classic_can and args.link != "can":
         return "--classic-can needs --link can"
+    if getattr(args, "tap", None) and args.link != "can":
+        return "--tap needs --link can (a serial run's frames: hil export)"
     return None
 
 

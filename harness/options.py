@@ -63,6 +63,7 @@ class RunOptions:
     ack_timeout_s: float = 10.0
     ready_timeout_s: float = 30.0
     window: int | None = None          # frames in flight (virtual clock); None: per link
+    tap: Path | None = None            # CAN: every frame also written live by can.Logger (harness.tap)
 
     def __post_init__(self) -> None:
         self.link = _enum(Link, "link", self.link)
@@ -75,6 +76,8 @@ class RunOptions:
             raise OptionsError("RunOptions.fsw: empty; give build47, build49, ours, external or a command line")
         if self.serial_url and self.link is not Link.SERIAL:
             raise OptionsError("RunOptions.serial_url: needs link serial")
+        if self.tap is not None and self.link is not Link.CAN:
+            raise OptionsError("RunOptions.tap: taps a CAN bus; a serial link has none (hil export writes its frames)")
 
     @property
     def can_fd(self) -> bool:

@@ -25,6 +25,7 @@ from harness.profile import Profile
 from harness.recording import RunReader, RunRecorder
 from harness.report import RecordingInfo
 from harness.scenario import Scenario
+from harness.tap import TappedTransport
 from harness.scoring import Summary
 from devices.ssiru import imu_clock_from_profile
 
@@ -55,7 +56,14 @@ def _signals_to(session: LinkSession):
 def open_link(options: RunOptions) -> HarnessLink:
     if options.link is Link.SERIAL:
         return open_serial_link(options.serial_url, options.fsw_serial_url)
-    return open_can_link(options.can_fd, options.can_interface, options.can_channel)
+    link = open_can_link(options.can_fd, options.can_interface, options.can_channel)
+    if options.tap is not None:
+        try:
+            link.endpoint.transport = TappedTransport(link.endpoint.transport, Path(options.tap), options.can_fd)
+        except BaseException:
+            link.close()
+            raise
+    return link
 
 
 def run_metadata(profile: Profile, options: RunOptions, seed: int, duration: float,

@@ -376,3 +376,29 @@ def test_sigkill_of_hil_outside_the_namespace_ends_the_run_inside(tmp_path):
     data = load(tmp_path / "run.mcap")
     assert data.complete and "interrupted" in data.event_kinds()
     assert "interrupted" in json.loads((tmp_path / "summary.json").read_text())["broken"]
+
+
+@needs_unshare
+@pytest.mark.parametrize("name, fd", [("tap.blf", True), ("tap.asc", False)])
+def test_tap_writes_every_bus_frame_through_python_can(tmp_path, name, fd):
+    """The live tap, read back with python-can's readers: each direction's frames are the recorded ones."""
+    import can
+    (tmp_path / "p.toml").write_text(PROFILE_TOML)
+    args = ["--link", "can", "--duration", "5", "--tap", str(tmp_path / name)] + ([] if fd else ["--classic-can"])
+    done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), *args,
+                           "--out", str(tmp_path / "o"), "--no-progress"], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    tapped = list(can.LogReader(str(tmp_path / name)))
+    data = load(tmp_path / "o" / "run.mcap")
+    for direction, is_rx in (("down", False), ("up", True)):
+        frames = data.frames(direction)
+        recorded = sorted(zip(frames.can_id.tolist(), frames.data))
+        seen = sorted((m.arbitration_id, bytes(m.data)) for m in tapped if m.is_rx == is_rx)
+        assert recorded and seen == recorded
+    assert {m.is_fd for m in tapped} == {fd}
+
+
+def test_tap_needs_a_can_link(tmp_path):
+    from harness.options import OptionsError
+    with pytest.raises(OptionsError, match="RunOptions.tap: taps a CAN bus"):
+        RunOptions(tap=tmp_path / "x.blf")

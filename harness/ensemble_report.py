@@ -61,7 +61,7 @@ def fig_nees_runs(e: Ensemble) -> str:
                label="ensemble 95 % interval (runs independent)")
     ax.axhline(6, color="k", lw=0.8)
     ax.set(xlabel="seed", ylabel="mean NEES (6 dof)", title="NEES per run and for the ensemble")
-    ax.legend(fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)   # beside the data
     return _png(fig)
 
 

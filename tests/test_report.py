@@ -112,3 +112,34 @@ def test_an_80_hour_series_keeps_one_spike_in_bounded_bins():
     assert hi.max() == 20.0 and lo.min() == 10.0 and np.sum(hi == 20.0) == 1
     assert x[np.argmax(hi)] == pytest.approx(t[123_457], abs=env.width)
     assert mean.max() == pytest.approx(10.0 + 10.0 / np.ceil(seconds / MAX_BINS), rel=0.05)
+
+
+def test_no_legend_covers_the_data(tmp_path, monkeypatch):
+    """Every legend of every figure (IMU and attitude reports) lies outside its axes."""
+    import harness.report.figures as figures
+    import harness.report.figures_attitude as figures_attitude
+    from harness.analysis import analyse_recording
+    from synthetic_attitude import ARCSEC, AttitudeRun, record_attitude
+    captured = []
+
+    def keep(fig):
+        fig.canvas.draw()
+        for ax in fig.axes:
+            legend = ax.get_legend()
+            if legend is not None:
+                captured.append((ax.get_title() or fig.axes[0].get_title(), legend.get_window_extent(),
+                                 ax.get_window_extent()))
+        return b""
+    monkeypatch.setattr(figures, "png", keep)
+    monkeypatch.setattr(figures_attitude, "png", keep)
+    (tmp_path / "imu").mkdir()
+    _make_reports(tmp_path / "imu", stop=True)
+    rng = np.random.default_rng(3)
+    run = AttitudeRun(seconds=120, att_error=rng.standard_normal((120, 3)) * 5 * ARCSEC,
+                      bias_error=rng.standard_normal((120, 3)) * 0.01, chi2=rng.chisquare(3, 120))
+    (tmp_path / "att").mkdir()
+    record_attitude(tmp_path / "att" / "run.mcap", run)
+    analyse_recording(tmp_path / "att" / "run.mcap", tmp_path / "att")
+    assert len(captured) >= 6
+    covering = [title for title, legend, axes in captured if legend.overlaps(axes)]
+    assert covering == []

@@ -30,6 +30,11 @@ def png(fig) -> bytes:
     return buf.getvalue()
 
 
+def outside_legend(ax) -> None:
+    """The legend beside the axes, never over the data (savefig's tight box keeps it in the PNG)."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)
+
+
 def empty(ax, text: str) -> None:
     ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes)
 
@@ -94,7 +99,7 @@ def fig_messages(d: FigureData) -> bytes:
     ax.set(xlabel="s since start", ylabel="messages", title="IMU messages per second")
     hx.set(xlabel="messages in a second", ylabel="seconds", yscale="log", title="histogram")
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right")
+        outside_legend(ax)
     else:
         empty(ax, "no seconds recorded")
     return png(fig)
@@ -116,7 +121,7 @@ def fig_rate_error(d: FigureData) -> bytes:
         ax.set_yscale("log")
         if d.rate_floor:
             ax.axhline(SPIKE_FACTOR * d.rate_floor, color="r", lw=0.8, label="spike threshold")
-            ax.legend(loc="upper right")
+            outside_legend(ax)
     else:
         empty(ax, "no scored rates")
     ax.set(xlabel="s since start", ylabel="|error| [deg/s]", title="FSW body rate - true mean rate")

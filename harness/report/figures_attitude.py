@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from scipy.stats import chi2  # noqa: E402
 
 from harness.report.collect import FigureData  # noqa: E402
-from harness.report.figures import png, shade_warmup  # noqa: E402
+from harness.report.figures import outside_legend, png, shade_warmup  # noqa: E402
 
 AXES = ("x", "y", "z")
 NEES_WINDOW_S = 100          # moving mean shown over the per-second NEES
@@ -44,7 +44,7 @@ def _bands(d: FigureData, est: str, truth: str | None, sigma: str, unit: str, ti
         if truth:
             _line(ax, d, f"{truth}_{a}", "k--", label="truth")
         ax.set_ylabel(f"{a} [{unit}]")
-    axs[0].legend(loc="upper right", fontsize=8)
+    outside_legend(axs[0])
     axs[0].set_title(title)
     axs[-1].set_xlabel("s since start")
     return png(fig)
@@ -74,12 +74,12 @@ def fig_status(d: FigureData) -> bytes:
         if np.any(hit > 0):
             ax.plot(xs[hit > 0] - d.start, np.full(int(np.sum(hit > 0)), y), "|", ms=8, label=label)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="lower right", fontsize=8)
+        outside_legend(ax)
     for name in ("accepted", "rejected"):
         xs, _, _, mean = d.column(name)
         cx.plot(xs - d.start, mean, ".", ms=2, label=name)
     cx.set(xlabel="s since start", ylabel="per second" + ("" if d.attitude.exact else " (bin mean)"))
-    cx.legend(loc="upper right", fontsize=8)
+    outside_legend(cx)
     return png(fig)
 
 
@@ -90,14 +90,14 @@ def fig_residuals(d: FigureData) -> bytes:
         ys = mean if d.attitude.exact else np.concatenate([lo, hi])
         ax.plot((x if d.attitude.exact else np.concatenate([x, x])) - d.start, ys, ".", ms=2, label=a)
     ax.set(ylabel="innovation [arcsec]", title="Tracker residuals, body axes (latest per second; cf. Fig 14)")
-    ax.legend(loc="upper right", fontsize=8)
+    outside_legend(ax)
     x, lo, hi, mean = d.column("chi2")
     ys, xs = (mean, x) if d.attitude.exact else (np.concatenate([lo, hi]), np.concatenate([x, x]))
     ok = np.isfinite(ys) & (ys > 0)
     cx.semilogy(xs[ok] - d.start, ys[ok], ".", ms=2)
     cx.axhline(chi2.ppf(0.975, 3), color="r", lw=0.8, label="chi2(3) 97.5 %")
     cx.set(xlabel="s since start", ylabel="NIS (chi-square)")
-    cx.legend(loc="upper right", fontsize=8)
+    outside_legend(cx)
     return png(fig)
 
 
@@ -108,7 +108,7 @@ def fig_misalignment(d: FigureData) -> bytes:
         _line(ax, d, f"mis_truth_{AXES[i]}", "k--", label="truth")
         ax.set_ylabel(f"{AXES[i]} [arcsec]")
     axs[0].set_title("AST2-vs-AST1 misalignment estimate, AST2 axes (cf. Fig 17, Table 6)")
-    axs[0].legend(loc="upper right", fontsize=8)
+    outside_legend(axs[0])
     axs[-1].set_xlabel("s since start")
     return png(fig)
 
@@ -141,7 +141,7 @@ def fig_nees(d: FigureData) -> bytes:
         for y in (low, high):
             ax.axhline(y, color="r", lw=0.8, ls="--")
         ax.set(ylabel=label)
-        ax.legend(loc="upper right", fontsize=8)
+        outside_legend(ax)
     axs[0].set_title("NEES with its per-sample chi-square 95 % bounds (dashed) and expected value")
     axs[-1].set_xlabel("s since start")
     return png(fig)

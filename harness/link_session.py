@@ -213,16 +213,19 @@ class LinkSession:
         self.met = max(self.met, mets[-1])
 
     def _inject(self, messages, frame_ids, frames, counts, mets, faulty: int):
+        """Each of the first `faulty` messages takes its decision (the same on every link); only the
+        few faulted ones are realised, the rest pass frame for frame."""
+        codes, details = self.faults.decide(faulty)
         out_ids, out_frames, out_codes, out_met, at = [], [], [], [], 0
         for k, (message, n, met) in enumerate(zip(messages, counts, mets)):
             f_ids, f_data = frame_ids[at:at + n], frames[at:at + n]
-            if k < faulty:
-                f_ids, f_data, codes = self.faults.apply(len(message), f_ids, f_data)
+            if k < faulty and codes[k]:
+                f_ids, f_data, f_codes = self.faults.realise(int(codes[k]), int(details[k]), message, f_ids, f_data)
             else:
-                codes = [0] * n
+                f_codes = [0] * n
             out_ids += f_ids
             out_frames += f_data
-            out_codes += codes
+            out_codes += f_codes
             out_met += [met] * len(f_data)
             at += n
         return out_ids, out_frames, out_codes, out_met

@@ -13,16 +13,19 @@ import can
 import can.util
 import numpy as np
 import serial
+from cobs.cobs import decode as cobs_decode, encode as cobs_encode
 
 from harness import netns
 from harness.profile import FaultsSection
-from icd.framing import make_framing
+from icd.framing import CAN_SEGMENT_PAYLOAD, SERIAL_DELIMITER, make_framing
 from icd.messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, TrackerMessage
+from icd.serial_checks import ID_BYTES
 from icd.transport import CanTransport, Endpoint, SerialTransport, open_can_bus, open_pty_pair
 
 UDP_MULTICAST = "udp_multicast"
 UDP_MULTICAST_GROUP = "239.74.163.2"   # python-can's IPv4 default group; the IPv6 one received nothing
 FAULT_STREAM = 0xFA17                  # RNG stream of the injector, apart from the scenario's
+CAN_FRAME_BYTES = 8                    # classic CAN data field (icd.framing: header + segment)
 
 
 @dataclass
@@ -110,16 +113,23 @@ def _fsw_can_config() -> str:
 # --- downlink fault injection --------------------------------------------------------------
 
 FAULT_CODES = {"": 0, "corrupt": 1, "drop": 2, "duplicate": 3, "garbage": 4}   # harness.recording.FAULTS
+DECISION_ORDER = ("drop", "corrupt", "duplicate", "garbage")   # cumulative thresholds of the one draw
+DETAIL_SCALE = float(1 << 53)   # a uniform draw -> the integer that seeds a faulted message's details
 
 
 @dataclass
 class DownlinkFaults:
-    """Corrupts, drops, duplicates, or (serial) prefixes garbage to data messages, never Sync/Stop.
+    """Drops, corrupts, duplicates or prefixes garbage to downlink data messages, never Sync/Stop.
 
-    Faults act on a message's whole transfer (all its classic-CAN segments), so each has one
-    defined effect on the receiver: a corrupted message fails exactly one check, a dropped one is
-    missing from the sequence, a duplicate arrives twice. Corruption flips one bit of the bytes
-    that carry the message (never padding, never a segment header, never into a serial delimiter).
+    The decision is made per logical message, from the run's seed alone, so every link sees the same
+    messages faulted: each data message takes two uniform draws whatever the link or the batching
+    (the first picks at most one fault, the second seeds its details: byte, bit, garbage). Then it is
+    realised in the link's framing, on the message's whole transfer (all its classic-CAN segments):
+    a corrupted message fails exactly one check, a dropped one is missing from the sequence, a
+    duplicate arrives twice. Corruption flips one bit of the message itself (never the id, padding,
+    a segment header or a serial delimiter), so the same message bit is wrong on every link.
+    Garbage is junk between frames on a byte stream: serial only. A CAN controller hands software
+    whole frames or nothing, so on CAN the message just goes out clean (nothing else recorded).
     """
     faults: FaultsSection
     kind: str
@@ -129,53 +139,66 @@ class DownlinkFaults:
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng([self.seed, FAULT_STREAM])
+        f = self.faults
+        self._thresholds = np.cumsum([f.drop_probability, f.corrupt_probability, f.duplicate_probability,
+                                      f.garbage_probability])
 
     @property
     def active(self) -> bool:
-        f = self.faults
-        return max(f.corrupt_probability, f.drop_probability, f.duplicate_probability,
-                   f.garbage_probability) > 0
+        return bool(self._thresholds[-1] > 0)
 
-    def apply(self, size: int, ids: list[int], frames: list[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        """The frames of one data message (of `size` bytes) as injected: (ids, bytes, fault codes);
-        a dropped frame stays in the list (fault 2) and is recorded but not sent."""
-        draw = self.rng.random(4)     # always four draws: the stream does not depend on outcomes
-        f = self.faults
-        if draw[1] < f.drop_probability:
+    def decide(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next n data messages' faults (FAULT_CODES) and detail seeds: two draws per message,
+        row by row, so n messages at once or one at a time draw the same."""
+        draw = self.rng.random((n, 2))
+        which = np.searchsorted(self._thresholds, draw[:, 0], side="right")    # len(order): none
+        codes = np.array([FAULT_CODES[name] for name in DECISION_ORDER] + [0])[which]
+        return codes, (draw[:, 1] * DETAIL_SCALE).astype(np.int64)
+
+    def realise(self, code: int, detail: int, message: bytes, ids: list[int],
+                frames: list[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        """One message's frames as injected: (ids, bytes, fault codes); a dropped frame stays in
+        the list (fault 2) and is recorded but not sent."""
+        n = len(frames)
+        if code == FAULT_CODES["drop"]:
             self.counts["drop"] += 1
-            return ids, frames, [FAULT_CODES["drop"]] * len(frames)
-        sent, codes = list(frames), [0] * len(frames)
-        if draw[0] < f.corrupt_probability:
-            self.counts["corrupt"] += 1
-            i = int(self.rng.integers(len(frames)))
-            sent[i], codes[i] = self._flip_bit(frames[i], i, size), FAULT_CODES["corrupt"]
-        ids = list(ids)
-        if draw[2] < f.duplicate_probability:       # a clean second copy of the whole transfer
+            return ids, frames, [code] * n
+        if code == FAULT_CODES["duplicate"]:       # a clean second copy of the whole transfer
             self.counts["duplicate"] += 1
-            ids, sent, codes = ids + ids, sent + list(frames), codes + [FAULT_CODES["duplicate"]] * len(frames)
-        frames = sent
-        if draw[3] < f.garbage_probability and self.kind == "serial":
+            return ids + ids, frames + frames, [0] * n + [code] * n
+        rng = np.random.default_rng([self.seed, FAULT_STREAM, detail])
+        if code == FAULT_CODES["corrupt"]:
+            self.counts["corrupt"] += 1
+            frame, at, bit = self._located(len(message), int(rng.integers(len(message) * 8)))
+            out, codes = list(frames), [0] * n
+            out[frame], codes[frame] = self._flipped(frames[frame], at, bit), code
+            return ids, out, codes
+        if code == FAULT_CODES["garbage"] and self.kind == "serial":
             self.counts["garbage"] += 1
-            ids, frames, codes = [-1] + ids, [self._garbage()] + frames, [FAULT_CODES["garbage"]] + codes
-        return ids, frames, codes
+            return [-1] + ids, [_garbage(rng)] + frames, [code] + [0] * n
+        return ids, frames, [0] * n
 
-    def _flip_bit(self, frame: bytes, index: int, size: int) -> bytes:
-        lo, hi = self._payload_span(len(frame), index, size)
-        data = bytearray(frame)
-        pos, bit = int(self.rng.integers(lo, hi)), int(self.rng.integers(8))
-        if self.kind == "serial" and data[pos] == 1 << bit:
-            bit = (bit + 1) % 8           # a zero byte would split the COBS frame in two
-        data[pos] ^= 1 << bit
-        return bytes(data)
+    def _located(self, size: int, message_bit: int) -> tuple[int, int, int]:
+        """(frame, byte offset in it, bit) carrying bit `message_bit` of the message."""
+        byte, bit = divmod(message_bit, 8)
+        if self.kind == "can":                     # behind each segment's header byte
+            segment, offset = divmod(byte, CAN_SEGMENT_PAYLOAD)
+            return segment, CAN_FRAME_BYTES - CAN_SEGMENT_PAYLOAD + offset, bit
+        return 0, byte, bit                        # serial: of the decoded frame, after the id
 
-    def _payload_span(self, length: int, index: int, size: int) -> tuple[int, int]:
-        if self.kind == "serial":
-            return 0, length - 1                       # all but the 0x00 delimiter
-        if self.kind == "canfd":
-            return 0, size                             # the message, not the padding
-        return 1, 1 + min(7, size - 7 * index)         # classic: behind the header byte
+    def _flipped(self, frame: bytes, at: int, bit: int) -> bytes:
+        if self.kind != "serial":
+            data = bytearray(frame)
+            data[at] ^= 1 << bit
+            return bytes(data)
+        # serial: flip the bit under COBS (the link CRC kept), then stuff again: one frame that
+        # fails its link check, whatever byte value the flip makes
+        raw = bytearray(cobs_decode(frame[:-len(SERIAL_DELIMITER)]))
+        raw[ID_BYTES + at] ^= 1 << bit
+        return cobs_encode(bytes(raw)) + SERIAL_DELIMITER
 
-    def _garbage(self) -> bytes:
-        """1-16 non-zero bytes: they merge with the next frame, which must still be recovered."""
-        n = int(self.rng.integers(1, 17))
-        return bytes(self.rng.integers(1, 256, n, dtype=np.uint8))
+
+def _garbage(rng: np.random.Generator) -> bytes:
+    """1-16 non-zero bytes: they merge with the next frame, which must still be recovered."""
+    n = int(rng.integers(1, 17))
+    return bytes(rng.integers(1, 256, n, dtype=np.uint8))

@@ -138,11 +138,20 @@ class TrackersSection(_Section):
 
 
 class FaultsSection(_Section):
-    """Faults injected into downlink data frames (never into SYNC/STOP: the lockstep channel)."""
+    """Faults injected into downlink data messages (never into SYNC/STOP: the lockstep channel).
+    Each message gets at most one, with these probabilities, the same messages on every link
+    (harness.links.DownlinkFaults)."""
     corrupt_probability: float = Field(default=0.0, ge=0, le=1)
     drop_probability: float = Field(default=0.0, ge=0, le=1)
     duplicate_probability: float = Field(default=0.0, ge=0, le=1)
     garbage_probability: float = Field(default=0.0, ge=0, le=1)   # serial: junk bytes before a frame
+
+    @model_validator(mode="after")
+    def _one_fault_per_message(self):
+        total = self.corrupt_probability + self.drop_probability + self.duplicate_probability + self.garbage_probability
+        if total > 1:
+            raise ValueError(f"the four probabilities add up to {total:g}: a message takes one fault at most")
+        return self
 
 
 class DispersionsSection(_Section):

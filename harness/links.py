@@ -135,6 +135,7 @@ class DownlinkFaults:
     kind: str
     seed: int
     rng: np.random.Generator = field(init=False)
+    active: bool = field(init=False)      # any fault at all: else the session sends untouched
     counts: dict[str, int] = field(default_factory=lambda: dict(corrupt=0, drop=0, duplicate=0, garbage=0))
 
     def __post_init__(self) -> None:
@@ -142,10 +143,7 @@ class DownlinkFaults:
         f = self.faults
         self._thresholds = np.cumsum([f.drop_probability, f.corrupt_probability, f.duplicate_probability,
                                       f.garbage_probability])
-
-    @property
-    def active(self) -> bool:
-        return bool(self._thresholds[-1] > 0)
+        self.active = bool(self._thresholds[-1] > 0)
 
     def decide(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The next n data messages' faults (FAULT_CODES) and detail seeds: two draws per message,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cobs.cobs import decode as cobs_decode
+from cobs.cobs import DecodeError, decode as cobs_decode
 
 from harness import netns
 from harness.links import FAULT_CODES, DownlinkFaults
@@ -121,6 +121,14 @@ def runs(tmp_path_factory) -> dict[str, Run]:
     return out
 
 
+def _serial_id(frame: bytes) -> int:
+    """The id in a serial frame's header; -1 if the frame is not one COBS frame any more."""
+    try:
+        return int.from_bytes(cobs_decode(frame[:-1])[:2], "little")
+    except DecodeError:
+        return -1
+
+
 def _faulted(run: Run) -> dict[tuple[float, int, str], int]:
     """(MET, CAN id, fault) -> frames carrying it, from the recorded frames alone (serial: the id
     from the COBS-decoded header)."""
@@ -129,7 +137,7 @@ def _faulted(run: Run) -> dict[tuple[float, int, str], int]:
     for can_id, data, met, code in zip(down.can_id.tolist(), down.data, down.met.tolist(), down.fault.tolist()):
         if FAULTS[code] in ("corrupt", "drop", "duplicate"):
             if can_id < 0:
-                can_id = int.from_bytes(cobs_decode(data[:-1])[:2], "little")
+                can_id = _serial_id(data)
             key = (met, can_id, FAULTS[code])
             out[key] = out.get(key, 0) + 1
     return out

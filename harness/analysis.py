@@ -11,6 +11,7 @@ from harness.recording import Event, RunReader, SecondRecord
 from harness.recording.batch import RecordBatch, batches
 from harness.report import SERIES_FILE, FigureData, RecordingInfo, SeriesWriter, write_reports
 from harness.scoring import Scorer, ScoringSetup, Summary
+from harness.scoring.faults import injected_faults
 
 BATCH_FRAMES = 128
 
@@ -26,7 +27,8 @@ def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:
     return ScoringSetup(float(start) if start not in (None, "") else float(profile.run.start_met),
                         profile.scoring.warmup_s, profile.scoring.attitude_warmup_s, profile.criteria,
                         profile=str(metadata.get("profile_name") or profile.run.name), fsw=str(metadata.get("fsw", "")),
-                        link=str(metadata.get("link", "")), clock=str(metadata.get("clock", "")), seed=seed)
+                        link=str(metadata.get("link", "")), clock=str(metadata.get("clock", "")), seed=seed,
+                        faults=injected_faults(profile))
 
 
 class RunAnalysis:

@@ -106,6 +106,8 @@ class LinkSession:
         self.realtime, self.window = clock == "realtime", max(1, window) if clock == "virtual" else 1 << 30
         self.ack_timeout_s, self.ready_timeout_s = ack_timeout_s, ready_timeout_s
         self.met = float(start_met)
+        loss = faults.faults.link_loss_at_s
+        self._link_lost_met = math.inf if loss is None else start_met + loss   # from the first batch sent then
         self.open: deque[_Open] = deque()
         self.hello: Hello | None = None
         self.ready = False
@@ -203,7 +205,9 @@ class LinkSession:
         frame_ids, frames, counts = self._framing.encode_many(ids, messages)
         frame_met = mets if len(counts) == len(frames) else [m for m, n in zip(mets, counts) for _ in range(n)]
         faults = None
-        if faulty and self.faults.active:
+        if mets[0] >= self._link_lost_met:       # the profile's link loss: recorded as dropped, not sent
+            faults = [FAULT_CODES["drop"]] * len(frames)
+        elif faulty and self.faults.active:
             frame_ids, frames, faults, frame_met = self._inject(messages, frame_ids, frames, counts, mets, faulty)
             kept = [k for k, code in enumerate(faults) if code != FAULT_CODES["drop"]]
             self.link.send_many([frame_ids[k] for k in kept], [frames[k] for k in kept])

@@ -145,6 +145,7 @@ class FaultsSection(_Section):
     drop_probability: float = Field(default=0.0, ge=0, le=1)
     duplicate_probability: float = Field(default=0.0, ge=0, le=1)
     garbage_probability: float = Field(default=0.0, ge=0, le=1)   # serial: junk bytes before a frame
+    link_loss_at_s: float | None = Field(default=None, ge=0)     # seconds after start: the link is cut for good
 
     @model_validator(mode="after")
     def _one_fault_per_message(self):

@@ -85,6 +85,16 @@ def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
             f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
 
 
+def _faults(summary: Summary) -> str:
+    """The profile's injected faults, when and where, and the metrics that show what became of each."""
+    if not summary.faults:
+        return ""
+    rows = [(f["fault"], f["what"], f["from_met"], f["until_met"],
+             ", ".join(f"{k} = {_fmt(v)}" for k, v in f["evidence"].items())) for f in summary.faults]
+    return ("<h2>Injected faults</h2><table><tr><th>fault</th><th>on</th><th>from MET</th><th>until MET</th>"
+            "<th>evidence</th></tr>" + _rows(rows) + "</table>")
+
+
 @dataclass
 class RecordingInfo:
     """What the report says about the recording itself."""
@@ -108,6 +118,6 @@ def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
     metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
     title = escape(f"HIL run {summary.profile} {verdict}")
     return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
-            f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}"
+            f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}{_faults(summary)}"
             f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(rec)}"
             "</body></html>")

@@ -22,6 +22,7 @@ from harness.recording.batch import RecordBatch
 from harness.scoring.attitude import AttitudeScore
 from harness.scoring.attitude_join import AttitudeJoiner
 from harness.scoring.counts import BurstScore, DriftScore, InterfaceScore, LinkScore, PacingScore
+from harness.scoring.faults import InjectedFault
 from harness.scoring.joins import FrameJoin, TruthJoiner
 from harness.scoring.summary import Summary, broken_reason, evaluate
 from harness.scoring.timing import TimingScore
@@ -39,6 +40,7 @@ class ScoringSetup:
     link: str = ""
     clock: str = ""
     seed: int | None = None
+    faults: Sequence[InjectedFault] = ()     # what the profile injects (harness.scoring.faults)
 
 
 @dataclass
@@ -116,4 +118,5 @@ class Scorer:
         broken = broken_reason(events, complete)
         s = self.setup
         return Summary(broken is None and all(r.passed for r in results), s.profile, s.fsw, s.link, s.clock, s.seed,
-                       float(self.sim_seconds), self.wall_seconds, results, metrics, broken)
+                       float(self.sim_seconds), self.wall_seconds, results, metrics, broken,
+                       [f.row(metrics) for f in s.faults])

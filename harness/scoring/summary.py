@@ -36,6 +36,7 @@ class Summary:
     criteria: list[CriterionResult] = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
     broken: str | None = None
+    faults: list[dict] = field(default_factory=list)   # injected faults and their evidence (scoring.faults)
 
     def to_dict(self) -> dict:
         """JSON-safe (non-finite floats -> None), keys as in summary.json."""

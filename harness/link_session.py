@@ -106,6 +106,8 @@ class LinkSession:
         self.realtime, self.window = clock == "realtime", max(1, window) if clock == "virtual" else 1 << 30
         self.ack_timeout_s, self.ready_timeout_s = ack_timeout_s, ready_timeout_s
         self.met = float(start_met)
+        loss = faults.faults.link_loss_at_s
+        self._link_lost_met = math.inf if loss is None else start_met + loss   # from the first batch sent then
         self.open: deque[_Open] = deque()
         self.hello: Hello | None = None
         self.ready = False
@@ -203,7 +205,9 @@ class LinkSession:
         frame_ids, frames, counts = self._framing.encode_many(ids, messages)
         frame_met = mets if len(counts) == len(frames) else [m for m, n in zip(mets, counts) for _ in range(n)]
         faults = None
-        if faulty and self.faults.active:
+        if mets[0] >= self._link_lost_met:       # the profile's link loss: recorded as dropped, not sent
+            faults = [FAULT_CODES["drop"]] * len(frames)
+        elif faulty and self.faults.active:
             frame_ids, frames, faults, frame_met = self._inject(messages, frame_ids, frames, counts, mets, faulty)
             kept = [k for k, code in enumerate(faults) if code != FAULT_CODES["drop"]]
             self.link.send_many([frame_ids[k] for k in kept], [frames[k] for k in kept])
@@ -213,16 +217,19 @@ class LinkSession:
         self.met = max(self.met, mets[-1])
 
     def _inject(self, messages, frame_ids, frames, counts, mets, faulty: int):
+        """Each of the first `faulty` messages takes its decision (the same on every link); only the
+        few faulted ones are realised, the rest pass frame for frame."""
+        codes, details = self.faults.decide(faulty)
         out_ids, out_frames, out_codes, out_met, at = [], [], [], [], 0
         for k, (message, n, met) in enumerate(zip(messages, counts, mets)):
             f_ids, f_data = frame_ids[at:at + n], frames[at:at + n]
-            if k < faulty:
-                f_ids, f_data, codes = self.faults.apply(len(message), f_ids, f_data)
+            if k < faulty and codes[k]:
+                f_ids, f_data, f_codes = self.faults.realise(int(codes[k]), int(details[k]), message, f_ids, f_data)
             else:
-                codes = [0] * n
+                f_codes = [0] * n
             out_ids += f_ids
             out_frames += f_data
-            out_codes += codes
+            out_codes += f_codes
             out_met += [met] * len(f_data)
             at += n
         return out_ids, out_frames, out_codes, out_met

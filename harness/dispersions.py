@@ -7,6 +7,8 @@ devices, and the scenario's own noise streams (SeedSequence(seed).spawn) are unt
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -81,6 +83,22 @@ def body_bias_deg_h(gyro_bias_deg_h: np.ndarray, true_axes: np.ndarray, use: np.
         return np.full(3, np.nan)
     bias = np.asarray(gyro_bias_deg_h, float) / (1.0 if scale is None else np.asarray(scale, float))
     return np.linalg.lstsq(true_axes[use], bias[use], rcond=None)[0]
+
+
+@dataclass(frozen=True)
+class LoadedGyroCalibration:
+    """The gyro calibration an FSW was loaded with ([fsw_params], icd/flight_params.py), read the way
+    the ICD defines those parameters: input axes tilted by du, dv, symmetric and asymmetric scale
+    factors. Nominal axes and no scale factors where the profile loads none."""
+    axes: np.ndarray          # (4, 3)
+    sf: np.ndarray            # (4,)
+    asf: np.ndarray           # (4,)
+
+    @classmethod
+    def from_fsw_params(cls, params: dict) -> LoadedGyroCalibration:
+        mis = np.asarray(params.get("gyro_misalignment_arcsec", np.zeros(8)), float).reshape(4, 2)
+        return cls(misaligned_axes(mis), np.asarray(params.get("gyro_scale_factor_ppm", np.zeros(4)), float) * 1e-6,
+                   np.asarray(params.get("gyro_asym_scale_factor_ppm", np.zeros(4)), float) * 1e-6)
 
 
 def true_gyro_axes(profile: Profile) -> np.ndarray:

@@ -17,12 +17,13 @@ from devices.star_tracker import StarTracker, TrackerBatch
 from icd.bulk import message_dtype
 from icd.messages import IMU_COUNTS_PER_S, TIME_TAG_MODULUS, ImuMessage, TrackerMessage
 
-from harness.dispersions import relative_misalignment_arcsec
+from harness.dispersions import LoadedGyroCalibration, relative_misalignment_arcsec
 from harness.profile import Profile
 
 SLOT_TOLERANCE_S = 1e-6   # a tracker tag equal to a scheduled pull (to rounding) goes with that pull
 TRACKER_NAMES = ("ast1", "ast2")
 ATTITUDE_HZ = 10
+RAD_S_TO_DEG_H = 180.0 / np.pi * 3600.0
 
 
 @dataclass
@@ -107,6 +108,7 @@ class ChunkGenerator:
         self.trackers = [(k, StarTracker(name, sections[name], self.motion, self.start, np.random.default_rng(ss)))
                          for k, (name, ss) in enumerate(zip(TRACKER_NAMES, trk_ss)) if sections[name].enabled]
         self.buffer = _Buffer()
+        self.calibration = LoadedGyroCalibration.from_fsw_params(profile.fsw_params)
         self.rel_misalignment = relative_misalignment_arcsec(profile.trackers.ast1.misalignment_arcsec,
                                                              profile.trackers.ast2.misalignment_arcsec)
         pre = self.bus.pulls(self.start - 1, 1)      # the frame before start_met: its last read
@@ -175,18 +177,25 @@ class ChunkGenerator:
                 "tracker_q_true": cat("q_true")[order].reshape(-1, 4), "tracker_valid": cat("valid")[order]}
 
     def _body_bias(self, gyro_bias_deg_h: np.ndarray, met: np.ndarray) -> np.ndarray:
-        """(seconds, 3): least squares of each second's gyro biases, divided by the gyro scales at
-        its body rate, on the TRUE axes of the gyros working then (harness.dispersions.body_bias_deg_h)."""
-        g = self.imu.gyros
-        scale = 1.0 + g.sf + g.asf * np.sign(self.motion.body_rate(met) @ g.axes.T)
+        """(seconds, 3): the bias the FSW's body rate shows at each second's body rate, given the
+        calibration it was loaded with: the true gyro outputs (true axes and scales, biases added)
+        divided by ITS scales and solved on ITS axes for the gyros working then, minus the true rate.
+        Calibrated, that is the true biases over the gyro scales on the true axes
+        (harness.dispersions.body_bias_deg_h); uncalibrated, the calibration error times the rate
+        adds to it, which is what its filter converges to."""
+        g, cal = self.imu.gyros, self.calibration
+        rate = self.motion.body_rate(met) * RAD_S_TO_DEG_H
+        along = rate @ g.axes.T
+        sensed = (1.0 + g.sf + g.asf * np.sign(along)) * along + gyro_bias_deg_h
+        unscaled = sensed / (1.0 + cal.sf + cal.asf * np.sign(sensed))
         keys = self._working(met) @ (1 << np.arange(4))
         out = np.full((len(met), 3), np.nan)
-        axes = np.ascontiguousarray(g.axes, float).tobytes()
+        axes = np.ascontiguousarray(cal.axes, float).tobytes()
         for key in np.unique(keys):
             solver = _body_solver(axes, int(key))
             if solver is not None:
                 rows = keys == key
-                out[rows] = (gyro_bias_deg_h[rows] / scale[rows]) @ solver.T
+                out[rows] = unscaled[rows] @ solver.T - rate[rows]
         return out
 
     def _working(self, met: np.ndarray) -> np.ndarray:

@@ -55,6 +55,7 @@ def test_body_bias_truth_uses_true_axes_and_working_gyros():
     b = axes @ c + p_amp * n
     text = BASE + f"bias_deg_h = {[float(x) for x in b]}\nscale_factor_ppm = [0.0, 0.0, 0.0, 0.0]\n" \
         "asym_scale_factor_ppm = [0.0, 0.0, 0.0, 0.0]\n" + "[[gyros.failures]]\ngyro = 'A'\nat_s = 1.5\nmode = 'dead'\n"
+    text += f"[fsw_params]\ngyro_misalignment_arcsec = {[float(x) for x in np.ravel(mis)]}\n"   # calibrated
     frames = list(Scenario(parse_profile(text)).major_frames(3))
     assert np.allclose(frames[0].truth.bias_body_deg_h, c, atol=1e-9)
     expected = c + p_amp * np.linalg.solve(axes[1:], n[1:])
@@ -63,17 +64,40 @@ def test_body_bias_truth_uses_true_axes_and_working_gyros():
     assert np.abs(nominal - c).max() > 1e-4         # nominal axes would be the wrong truth
 
 
-def test_body_bias_truth_is_what_the_calibrated_gyro_path_measures():
+def test_an_uncalibrated_fsw_s_bias_truth_holds_its_calibration_error_times_the_rate():
+    """Misaligned, scaled gyros and an FSW loaded with no calibration: what its body rate shows
+    beyond the true rate is pinv(A_nominal) [(1 + s) A_true w + b] - w, constant in a steady spin."""
+    mis = ((480, -272), (438, 308), (839, 266), (839, -302))
+    b, sf = np.array([0.3, -0.2, 0.1, 0.25]), np.array([200.0, -150.0, 100.0, 50.0])
+    text = ('[run]\nname = "u"\nduration_s = 3.0\n[gyros]\nbrw_deg_h_rt_h = 0.0\n'
+            f"bias_deg_h = {b.tolist()}\nscale_factor_ppm = {sf.tolist()}\nmisalignment_arcsec = {[list(m) for m in mis]}\n"
+            "asym_scale_factor_ppm = [0.0, 0.0, 0.0, 0.0]\n")
+    profile = parse_profile(text)
+    frame = next(iter(Scenario(profile).major_frames(1)))
+    w = np.degrees(np.asarray(frame.truth.att_rate[0], float)) * 3600.0           # deg/h, steady spin
+    along = misaligned_axes(mis) @ w
+    expected = np.linalg.pinv(misaligned_axes(np.zeros((4, 2)))) @ ((1 + sf * 1e-6) * along + b) - w
+    assert np.allclose(frame.truth.bias_body_deg_h, expected, atol=1e-9)
+    calibrated = np.linalg.lstsq(misaligned_axes(mis), b / (1 + sf * 1e-6), rcond=None)[0]
+    assert np.abs(expected - calibrated).max() > 0.05     # the calibration error times 0.03 deg/s
+
+
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_body_bias_truth_is_what_the_gyro_path_measures_with_the_calibration_loaded(calibrated):
     """Noise-free gyros with a 2 % scale factor and 1 deg/h biases, read through the FSW's own
-    calibration and least squares: their mean body rate minus the true rate is the truth bias
-    (the biases divided by the scale factors; undivided would be 0.01 deg/h off)."""
+    calibration and least squares: their mean body rate minus the true rate is the truth bias.
+    Calibrated: the biases divided by the scale factors (undivided would be 0.01 deg/h off).
+    Uncalibrated (no [fsw_params]): the scale-factor and misalignment errors times the rate too."""
     text = ('[run]\nname = "b"\nduration_s = 200.0\n[gyros]\narw_deg_rt_h = 0.0\nbrw_deg_h_rt_h = 0.0\n'
             'bias_deg_h = [1.0, -1.0, 1.0, 1.0]\nscale_factor_ppm = [20000.0, 0.0, 10000.0, 0.0]\n'
             'asym_scale_factor_ppm = [0.0, 5000.0, 0.0, 0.0]\n')
+    g = parse_profile(text).gyros
+    if calibrated:
+        text += (f"[fsw_params]\ngyro_misalignment_arcsec = {np.ravel(g.misalignment_arcsec).tolist()}\n"
+                 f"gyro_scale_factor_ppm = {list(g.scale_factor_ppm)}\ngyro_asym_scale_factor_ppm = {list(g.asym_scale_factor_ppm)}\n")
     sc = Scenario(parse_profile(text))
-    g = sc.profile.gyros
     cal = GyroCalibration.from_flight_params(np.ravel(g.misalignment_arcsec), g.scale_factor_ppm,
-                                             g.asym_scale_factor_ppm)
+                                             g.asym_scale_factor_ppm) if calibrated else GyroCalibration()
     unwrapper, angles, sampled, truth = ImuUnwrapper(), [], {}, None
     for frame in sc.major_frames(200):
         truth = frame.truth
@@ -86,7 +110,7 @@ def test_body_bias_truth_is_what_the_calibrated_gyro_path_measures():
     bias = (measured - np.radians(sc.profile.motion.segments[0].rate_deg_s)) * 180 / np.pi * 3600
     assert np.allclose(bias, truth.bias_body_deg_h, atol=2e-3)
     unscaled = body_bias_deg_h(truth.gyro_bias_deg_h, true_gyro_axes(sc.profile), np.ones(4, bool))
-    assert np.abs(unscaled - truth.bias_body_deg_h).max() > 5e-3
+    assert np.abs(unscaled - truth.bias_body_deg_h).max() > (5e-3 if calibrated else 0.5)
 
 
 def test_relative_misalignment_closed_forms():

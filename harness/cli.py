@@ -1,6 +1,7 @@
 """The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
 `hil recover RUN.mcap` finishes a recording whose harness was killed, `hil montecarlo PROFILE
---seeds N ...` runs a profile over N seeds and reports the ensemble.
+--seeds N ...` runs a profile over N seeds and reports the ensemble, `hil export RUN.mcap --format F
+--out FILE` writes its bus frames to a python-can log.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -49,7 +50,20 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("mcap", type=Path)
     v.add_argument("--out", type=Path, help="the finished copy (default RUN.recovered.mcap beside it)")
     _montecarlo_parser(sub)
+    _export_parser(sub)
     return parser
+
+
+def _export_parser(sub) -> None:
+    e = sub.add_parser("export", help="write a run's bus frames (both directions) to a python-can log",
+                       description="Every frame that crossed the bus, through python-can's writers. Timestamps: "
+                                   "MESSENGER's launch (2004-08-03 06:15:56 UTC) + MET, s since the Unix epoch; "
+                                   "channel 0 (can0); downlink Tx, uplink Rx; serial frames as their CAN FD frames "
+                                   "(ICD ids), frames that do not check as error frames (docs/RECORDING.md).")
+    e.add_argument("mcap", type=Path, help="a run recording (run.mcap)")
+    e.add_argument("--format", choices=("blf", "asc", "csv", "candump"), required=True,
+                   help="Vector BLF, Vector ASC, python-can CSV (no direction or FD flags), candump -L .log")
+    e.add_argument("--out", type=Path, required=True, help="the log file to write")
 
 
 def _montecarlo_parser(sub) -> None:
@@ -92,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         return _montecarlo(args)
     if args.command == "recover":
         return _recover(args)
+    if args.command == "export":
+        return _export(args)
     return _report(args)
 
 
@@ -199,6 +215,22 @@ def _recover(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     state = "was already complete" if done.was_complete else "was cut short"
     print(f"hil: {args.mcap} {state}: {done.messages} messages written to {done.path} (hil report reads it)")
+    return EXIT_PASS
+
+
+def _export(args: argparse.Namespace) -> int:
+    from harness.export import ExportError, export_run
+    if (problem := _unwritable(args.out.parent)) is not None:
+        print(f"hil: cannot write {args.out}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        done = export_run(args.mcap, args.out, args.format)
+    except (ExportError, OSError) as err:
+        print(f"hil: cannot export {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cut = "" if done.complete else " (the recording was cut short: what it holds)"
+    print(f"hil: {done.frames} frames written to {args.out}{cut}: {done.downlink} downlink (Tx), {done.uplink} "
+          f"uplink (Rx), {done.error_frames} error frames, {done.dropped} dropped by fault injection not written")
     return EXIT_PASS
 
 

@@ -1,7 +1,8 @@
 """The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
 `hil recover RUN.mcap` finishes a recording whose harness was killed, `hil montecarlo PROFILE
 --seeds N ...` runs a profile over N seeds and reports the ensemble, `hil export RUN.mcap --format F
---out FILE` writes its bus frames to a python-can log.
+--out FILE` writes its bus frames to a python-can log, `hil replay RUN.mcap --fsw ... --out DIR` plays
+its downlink into an FSW and scores that FSW against the recorded truth.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -51,7 +52,20 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", type=Path, help="the finished copy (default RUN.recovered.mcap beside it)")
     _montecarlo_parser(sub)
     _export_parser(sub)
+    _replay_parser(sub)
     return parser
+
+
+def _replay_parser(sub) -> None:
+    y = sub.add_parser("replay", help="play a recorded run's downlink into an FSW and score it against the recorded truth",
+                       description="The recorded frames, faults included, over the recording's link framing "
+                                   "(serial pty, or CAN FD / classic CAN on the private udp_multicast bus), "
+                                   "virtual clock; writes run.mcap, summary.json, junit.xml, report.html.")
+    y.add_argument("mcap", type=Path, help="a run recording (run.mcap)")
+    y.add_argument("--fsw", default="build49", help="build47 | build49 | ours | external (default build49)")
+    y.add_argument("--fsw-cmd", help='custom FSW command line; "{serial_url}" names its port')
+    y.add_argument("--out", type=Path, required=True, help="output directory")
+    y.add_argument("--no-progress", action="store_true")
 
 
 def _export_parser(sub) -> None:
@@ -108,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         return _recover(args)
     if args.command == "export":
         return _export(args)
+    if args.command == "replay":
+        return _replay(args, argv)
     return _report(args)
 
 
@@ -232,6 +248,41 @@ def _export(args: argparse.Namespace) -> int:
     print(f"hil: {done.frames} frames written to {args.out}{cut}: {done.downlink} downlink (Tx), {done.uplink} "
           f"uplink (Rx), {done.error_frames} error frames, {done.dropped} dropped by fault injection not written")
     return EXIT_PASS
+
+
+def _replay(args: argparse.Namespace, argv: list[str]) -> int:
+    from harness.recording import NotARunRecording, recorded_link
+    if (args.fsw_cmd is not None and not args.fsw_cmd.strip()) or \
+            (args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd):
+        print(f"hil: --fsw {args.fsw!r} / --fsw-cmd: expected build47, build49, ours or external, or a command line",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        kind = recorded_link(args.mcap)
+    except NotARunRecording as err:
+        print(f"hil: cannot replay {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if (problem := _unwritable(args.out)) is not None:
+        print(f"hil: cannot write the output folder {args.out}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        if kind != "serial" and can_needs_private_netns(None):
+            if os.environ.get(netns.NETNS_ENV) != "1":
+                return netns.reexec_in_private_netns(argv)   # this same command, inside
+            netns.prepare_loopback_multicast()
+    except netns.NetnsError as err:
+        print(f"hil: replay broke: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    from harness.replay import ReplayError, replay
+    try:
+        result = replay(args.mcap, args.fsw_cmd or args.fsw, args.out, progress=not args.no_progress)
+    except (ProfileError, ReplayError) as err:
+        print(f"hil: cannot replay {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, netns.NetnsError, can.CanError, serial.SerialException) as err:
+        print(f"hil: replay broke: cannot open the link: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
 
 
 def _report(args: argparse.Namespace) -> int:

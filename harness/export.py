@@ -29,20 +29,19 @@ import can
 import numpy as np
 from cobs.cobs import DecodeError, decode as cobs_decode
 
-from harness.recording import Frames, RunReader, SecondRecord
+from harness.recording import Frames, NotARunRecording, RunReader, SecondRecord, recorded_link
 from icd.framing import SERIAL_DELIMITER, make_framing
 from icd.serial_checks import ID_BYTES, LINK_CRC_BYTES, LinkChecks
 
 MESSENGER_LAUNCH_UNIX_S = 1_091_513_756.0      # 2004-08-03 06:15:56 UTC: MET 0
 CHANNEL = 0
 WRITERS = {"blf": can.BLFWriter, "asc": can.ASCWriter, "csv": can.CSVWriter, "candump": can.CanutilsLogWriter}
-LINK_KINDS = ("serial", "canfd", "can")
 DROPPED = 2                                    # harness.recording.FAULTS: recorded, not sent
 ORDER_LIMIT = 1 << 17                          # frames held back for time order at most
 
 
 class ExportError(ValueError):
-    """The input is not a run recording this exporter can read (the message names the file)."""
+    """Bad arguments to export_run (the message names the file or the format)."""
 
 
 @dataclass
@@ -147,23 +146,15 @@ class _TimeOrder:
         return out
 
 
-def recorded_link(mcap: Path) -> str:
-    """The recording's link framing ("serial" | "canfd" | "can") from its metadata; ExportError if none."""
-    mcap = Path(mcap)
-    if not mcap.is_file():
-        raise ExportError(f"{mcap}: no such file")
-    kind = RunReader(mcap).read_metadata().get("link")
-    if kind not in LINK_KINDS:
-        raise ExportError(f"{mcap}: not a run recording (no 'run' metadata with link serial, canfd or can)")
-    return kind
-
-
 def export_run(mcap: Path, out: Path, fmt: str) -> ExportCounts:
     """Write mcap's bus frames to out in fmt (a key of WRITERS); out is removed if this fails."""
     if fmt not in WRITERS:
         raise ExportError(f"unknown format {fmt!r}: expected one of {', '.join(WRITERS)}")
     mcap, out = Path(mcap), Path(out)
-    kind = recorded_link(mcap)
+    try:
+        kind = recorded_link(mcap)
+    except NotARunRecording as err:
+        raise ExportError(str(err)) from None
     if out.exists() and out.resolve() == mcap.resolve():
         raise ExportError(f"{out}: the output would overwrite the recording")
     writer = WRITERS[fmt](out)

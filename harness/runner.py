@@ -14,6 +14,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator, Protocol
 
 from tqdm import tqdm
 
@@ -24,7 +25,7 @@ from harness.links import DownlinkFaults, HarnessLink, open_can_link, open_seria
 from harness.profile import Profile
 from harness.recording import RunReader, RunRecorder
 from harness.report import RecordingInfo
-from harness.scenario import Scenario
+from harness.scenario import MajorFrame, Scenario
 from harness.scoring import Summary
 from devices.ssiru import imu_clock_from_profile
 
@@ -59,6 +60,17 @@ class RunResult:
     out_dir: Path
     broken_detail: str = ""            # what broke the run, "" if it completed
     outputs: dict[str, Path] = field(default_factory=dict)
+
+
+class FrameSource(Protocol):
+    """Where a run's major frames come from when not from its profile's Scenario (`hil replay`:
+    harness.replay.RecordedDownlink). Its frames go through the same loop, recorder and scoring."""
+    profile: Profile            # as the frames were drawn (dispersed): its IMU clock times the frames
+    metadata: dict[str, str]    # added to the recording's run metadata
+
+    def major_frames(self, duration_s: float) -> Iterator[MajorFrame]: ...
+
+    def downlink_faults(self, link_kind: str) -> DownlinkFaults: ...
 
 
 @contextmanager
@@ -129,16 +141,17 @@ def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: 
         session.stop(last)
 
 
-def run(profile: Profile, options: RunOptions) -> RunResult:
+def run(profile: Profile, options: RunOptions, source: FrameSource | None = None) -> RunResult:
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     seed = profile.run.seed if options.seed is None else options.seed
     duration = profile.run.duration_s if options.duration is None else options.duration
-    scenario = Scenario(profile, seed)
+    scenario = Scenario(profile, seed) if source is None else source
     link = open_link(options)              # before the FSW: nothing it sends is missed
     try:
         argv = fsw_command(options.fsw, link.fsw_serial_url)
         metadata = run_metadata(profile, options, seed, duration, link, argv)
+        metadata["run"].update(source.metadata if source is not None else {})
         analysis = RunAnalysis(scoring_setup(profile, {**metadata["run"], "profile_name": profile.run.name}),
                                duration, out)
         recorder = RunRecorder(out / "run.mcap", metadata)
@@ -146,7 +159,8 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
         link.close()
         raise
     clock = imu_clock_from_profile(scenario.profile.imu_clock, float(profile.run.start_met))
-    session = LinkSession(link, recorder, DownlinkFaults(profile.faults, link.kind, seed), None, clock,
+    faults = DownlinkFaults(profile.faults, link.kind, seed) if source is None else source.downlink_faults(link.kind)
+    session = LinkSession(link, recorder, faults, None, clock,
                           float(profile.run.start_met), options.clock, options.ack_timeout_s,
                           options.ready_timeout_s, _window(options, link), analysis.add)
     broken = ""

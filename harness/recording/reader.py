@@ -24,7 +24,23 @@ from harness.recording.records import Frames, SecondRecord
 from harness.scenario import SecondTruth
 
 TRACKER_NAMES = ("ast1", "ast2")
+LINK_KINDS = ("serial", "canfd", "can")
 PROFILE_KEYS = {"toml": "profile_text", "path": "profile_path", "name": "profile_name"}
+
+
+class NotARunRecording(ValueError):
+    """The file is missing, or holds no run metadata (the message names the file)."""
+
+
+def recorded_link(path: str | Path) -> str:
+    """The link framing a recording was made over ("serial" | "canfd" | "can"), from its metadata."""
+    path = Path(path)
+    if not path.is_file():
+        raise NotARunRecording(f"{path}: no such file")
+    kind = RunReader(path).read_metadata().get("link")
+    if kind not in LINK_KINDS:
+        raise NotARunRecording(f"{path}: not a run recording (no 'run' metadata with link serial, canfd or can)")
+    return kind
 
 
 @dataclass

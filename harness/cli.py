@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _replay_parser(sub) -> None:
-    y = sub.add_parser("replay", help="play a recorded run's downlink into an FSW and score it against the recorded truth",
+    y = sub.add_parser("replay", help="play a recorded run's downlink into an FSW, scored against the recorded truth",
                        description="The recorded frames, faults included, over the recording's link framing "
                                    "(serial pty, or CAN FD / classic CAN on the private udp_multicast bus), "
                                    "virtual clock; writes run.mcap, summary.json, junit.xml, report.html.")

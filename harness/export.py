@@ -175,7 +175,8 @@ def _write(reader: RunReader, kind: str, writer: can.io.generic.MessageWriter, a
         if anchor and len(part):
             # ASC writes times relative to its first event and that event's date to the ms only:
             # a first event on a whole second keeps absolute times exact for ASCReader(relative_timestamp=False)
-            writer.log_event("hil export: MESSENGER MET + launch epoch", math.floor(MESSENGER_LAUNCH_UNIX_S + part.met[0]))
+            start = math.floor(MESSENGER_LAUNCH_UNIX_S + part.met[0])
+            writer.log_event("hil export: MESSENGER MET + launch epoch", start)
             anchor = False
         for message in _messages(part, fd):
             writer.on_message_received(message)

@@ -204,18 +204,26 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys, runs):
     assert stop.value.code == 2
 
 
+def _part(met: list[float], rx: bool) -> _Part:
+    n = len(met)
+    return _Part(np.array(met, float), np.full(n, rx), np.zeros(n, np.int64), np.zeros(n, bool),
+                 [bytes([i]) for i in range(n)])
+
+
 def test_time_order_holds_back_only_what_a_later_frame_could_precede():
     order = _TimeOrder()
-    part = lambda met, rx: _Part(np.array(met, float), np.full(len(met), rx), np.zeros(len(met), np.int64),  # noqa: E731
-                                 np.zeros(len(met), bool), [bytes([i]) for i in range(len(met))])
-    first = order.push([part([1.0, 2.0, 3.0], False), part([1.5], True)])
+    first = order.push([_part([1.0, 2.0, 3.0], False), _part([1.5], True)])
     assert first.met.tolist() == [1.0, 1.5]                        # 2 and 3 wait: the uplink may still precede them
-    second = order.push([part([4.0], False), part([2.5, 3.5], True)])
+    second = order.push([_part([4.0], False), _part([2.5, 3.5], True)])
     assert second.met.tolist() == [2.0, 2.5, 3.0, 3.5]
     assert order.flush().met.tolist() == [4.0]
-    silent = _TimeOrder(limit=10)                                   # a direction that never speaks
-    held = [len(silent.push([part([float(i)] * 3, False)])) for i in range(8)]
-    assert max(len(silent.pending), 0) <= 10 and sum(held) + len(silent.flush()) == 24
+    silent = _TimeOrder(limit=10)                                   # the uplink never speaks
+    out = []
+    for i in range(8):
+        out += silent.push([_part([float(i)] * 3, False)]).met.tolist()
+        assert len(silent.pending) <= 10
+    out += silent.flush().met.tolist()
+    assert out == sorted(float(i) for i in range(8) for _ in range(3))
 
 
 def _long_recording(src: Path, dst: Path, copies: int) -> None:

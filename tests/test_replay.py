@@ -96,7 +96,8 @@ def original(tmp_path_factory) -> Path:
 
 
 def test_replay_into_build49_reproduces_its_metrics_and_bytes(original, tmp_path, capsys):
-    assert main(["replay", str(original / "run.mcap"), "--fsw", "build49", "--out", str(tmp_path), "--no-progress"]) == 0
+    mcap = str(original / "run.mcap")
+    assert main(["replay", mcap, "--fsw", "build49", "--out", str(tmp_path), "--no-progress"]) == 0
     assert "PASSED every criterion" in capsys.readouterr().out
     for name in ("run.mcap", "summary.json", "junit.xml", "report.html"):
         assert (tmp_path / name).is_file(), name
@@ -120,7 +121,8 @@ def test_replay_into_build49_reproduces_its_metrics_and_bytes(original, tmp_path
 
 def test_replay_into_build47_shows_its_defects(original, tmp_path, capsys):
     """build47 fed build49's recording scores as build47 run on the profile itself, and fails."""
-    code = main(["replay", str(original / "run.mcap"), "--fsw", "build47", "--out", str(tmp_path / "r"), "--no-progress"])
+    mcap = str(original / "run.mcap")
+    code = main(["replay", mcap, "--fsw", "build47", "--out", str(tmp_path / "r"), "--no-progress"])
     said = capsys.readouterr().out
     assert code == 1 and "FAILED" in said
     direct = _direct(tmp_path / "d", "build47")
@@ -164,5 +166,6 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys, original):
 
 def test_fsw_that_crashes_breaks_the_replay(original, tmp_path, capsys):
     crash = f"{shlex.quote(sys.executable)} -c 'import sys; sys.exit(4)'"
-    assert main(["replay", str(original / "run.mcap"), "--fsw-cmd", crash, "--out", str(tmp_path), "--no-progress"]) == 3
+    mcap = str(original / "run.mcap")
+    assert main(["replay", mcap, "--fsw-cmd", crash, "--out", str(tmp_path), "--no-progress"]) == 3
     assert "run broke" in capsys.readouterr().out

@@ -20,7 +20,8 @@ import numpy as np
 from harness.dispersions import disperse
 from harness.profile import Profile, parse_profile
 from harness.recording import FAULTS, Frames, RunReader, SecondRecord, recorded_link
-from harness.runner import RunOptions, RunResult, run
+from harness.options import RunOptions, RunResult
+from harness.runner import run
 from harness.scenario import MajorFrame
 from icd.bulk import empty
 from icd.framing import can_segments
@@ -154,6 +155,6 @@ def _split(down: Frames, kind: str, pull_met: np.ndarray, where: str) -> tuple[l
 def replay(mcap: str | Path, fsw: str, out_dir: str | Path, progress: bool = True) -> RunResult:
     """Play mcap's downlink into fsw (a name or a command line) over the recording's link framing."""
     source = RecordedDownlink(mcap)
-    options = RunOptions(fsw=fsw, link="serial" if source.kind == "serial" else "can", can_fd=source.kind != "can",
+    options = RunOptions(fsw=fsw, link="serial" if source.kind == "serial" else "can", framing=source.kind,
                          seed=source.seed, duration=source.duration, out_dir=Path(out_dir), progress=progress)
     return run(source.nominal, options, source)

@@ -23,7 +23,8 @@ from harness.cli import main
 from harness.export import _Part, _TimeOrder, export_run
 from harness.profile import parse_profile
 from harness.recording import Frames, RunReader, RunRecorder, writer
-from harness.runner import RunOptions, run
+from harness.options import RunOptions
+from harness.runner import run
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH = 1_091_513_756.0                 # 2004-08-03 06:15:56 UTC, written out independently

@@ -20,7 +20,8 @@ from harness import netns
 from harness.cli import main
 from harness.profile import parse_profile
 from harness.recording import Frames, RunReader
-from harness.runner import RunOptions, run
+from harness.options import RunOptions
+from harness.runner import run
 from icd.messages import FswAttitude, FswAttitudeCov, FswSecond
 from run_tables import load
 

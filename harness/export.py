@@ -32,6 +32,7 @@ from cobs.cobs import DecodeError, decode as cobs_decode
 from harness.recording import Frames, NotARunRecording, RunReader, SecondRecord, recorded_link
 from icd.framing import SERIAL_DELIMITER, make_framing
 from icd.serial_checks import ID_BYTES, LINK_CRC_BYTES, LinkChecks
+from icd.errors import HilError
 
 MESSENGER_LAUNCH_UNIX_S = 1_091_513_756.0      # 2004-08-03 06:15:56 UTC: MET 0
 CHANNEL = 0
@@ -40,7 +41,7 @@ DROPPED = 2                                    # harness.recording.FAULTS: recor
 ORDER_LIMIT = 1 << 17                          # frames held back for time order at most
 
 
-class ExportError(ValueError):
+class ExportError(HilError, ValueError):
     """Bad arguments to export_run (the message names the file or the format)."""
 
 

@@ -26,11 +26,12 @@ from harness.scenario import MajorFrame
 from icd.bulk import empty
 from icd.framing import can_segments
 from icd.messages import TRACKER_CAN_IDS, ImuPull, TrackerMessage
+from icd.errors import HilError
 
 CORRUPT, DROP, DUPLICATE, GARBAGE = (FAULTS.index(k) for k in ("corrupt", "drop", "duplicate", "garbage"))
 
 
-class ReplayError(ValueError):
+class ReplayError(HilError, ValueError):
     """The recording cannot be replayed as it is (the message names the file and the major frame)."""
 
 

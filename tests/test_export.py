@@ -21,6 +21,7 @@ from cobs.cobs import DecodeError, decode as cobs_decode
 from harness import netns
 from harness.cli import main
 from harness.export import _Part, _TimeOrder, export_run
+from icd.errors import HilError
 from harness.profile import parse_profile
 from harness.recording import Frames, RunReader, RunRecorder, writer
 from harness.options import RunOptions
@@ -203,6 +204,8 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys, runs):
     with pytest.raises(SystemExit) as stop:
         main(["export", str(runs["serial"]), "--format", "trc", "--out", str(tmp_path / "x.trc")])
     assert stop.value.code == 2
+    with pytest.raises(HilError, match="junk.mcap"):                 # the API's one root exception
+        export_run(junk, tmp_path / "y.blf", "blf")
 
 
 def _part(met: list[float], rx: bool) -> _Part:

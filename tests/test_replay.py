@@ -21,7 +21,9 @@ from harness.cli import main
 from harness.profile import parse_profile
 from harness.recording import Frames, RunReader
 from harness.options import RunOptions
+from harness.replay import replay
 from harness.runner import run
+from icd.errors import HilError
 from icd.messages import FswAttitude, FswAttitudeCov, FswSecond
 from run_tables import load
 
@@ -163,6 +165,8 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys, original):
     assert str(junk) in capsys.readouterr().err
     assert main(["replay", str(original / "run.mcap"), "--fsw", "build48", "--out", str(tmp_path / "o")]) == 2
     assert "build48" in capsys.readouterr().err
+    with pytest.raises(HilError, match="junk.mcap"):                 # the API's one root exception
+        replay(junk, "build49", tmp_path / "o")
 
 
 def test_fsw_that_crashes_breaks_the_replay(original, tmp_path, capsys):

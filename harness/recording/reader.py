@@ -22,13 +22,14 @@ from harness.recording.json_rows import MessageEncoder
 from harness.recording.layout import BLOCK_TOPICS, EVENTS, TRUTH_SECOND, TYPE_OF_TOPIC
 from harness.recording.records import Frames, SecondRecord
 from harness.scenario import SecondTruth
+from icd.errors import HilError
 
 TRACKER_NAMES = ("ast1", "ast2")
 LINK_KINDS = ("serial", "canfd", "can")
 PROFILE_KEYS = {"toml": "profile_text", "path": "profile_path", "name": "profile_name"}
 
 
-class NotARunRecording(ValueError):
+class NotARunRecording(HilError, ValueError):
     """The file is missing, or holds no run metadata (the message names the file)."""
 
 

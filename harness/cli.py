@@ -1,8 +1,10 @@
 """The `hil` command: `hil run PROFILE ...` runs a test, `hil report RUN.mcap` rescores a recorded one,
 `hil recover RUN.mcap` finishes a recording whose harness was killed, `hil montecarlo PROFILE
 --seeds N ...` runs a profile over N seeds and reports the ensemble, `hil profiles` lists the
-shipped profiles, `hil validate PROFILE` checks one. The running commands share one set of link
-arguments.
+shipped profiles, `hil validate PROFILE` checks one, `hil export RUN.mcap --format F --out FILE` writes
+a recording's bus frames to a python-can log, `hil replay RUN.mcap --fsw ... --out DIR` plays its
+downlink into an FSW and scores that FSW against the recorded truth. The running commands share one
+set of link arguments.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
 3 the run itself broke (FSW crash, dead link, interrupted, no private network namespace).
@@ -60,7 +62,33 @@ def _parser() -> argparse.ArgumentParser:
     command("profiles", "list the shipped profiles with their descriptions")
     c = command("validate", "check a profile without running it")
     _profile_argument(c)
+    _export_parser(command)
+    _replay_parser(command)
     return parser
+
+
+def _export_parser(command) -> None:
+    e = command("export", "write a run's bus frames (both directions) to a python-can log")
+    e.description = ("Every frame that crossed the bus, through python-can's writers (docs/RECORDING.md).\n"
+                     "Timestamps: MESSENGER's launch (2004-08-03 06:15:56 UTC) + MET, s since the Unix epoch.\n"
+                     "Channel 0 (can0); downlink Tx, uplink Rx; frames dropped by fault injection left out.\n"
+                     "Serial runs: each frame as its message's CAN FD frame (ICD id), or an error frame if it\n"
+                     "does not check.")
+    e.add_argument("mcap", type=Path, help="a run recording (run.mcap)")
+    e.add_argument("--format", choices=("blf", "asc", "csv", "candump"), required=True,
+                   help="Vector BLF, Vector ASC, python-can CSV (no direction or FD flags), candump -L .log")
+    e.add_argument("--out", type=Path, required=True, help="the log file to write")
+
+
+def _replay_parser(command) -> None:
+    y = command("replay", "play a recorded run's downlink into an FSW, scored against the recorded truth")
+    y.description = ("The recorded downlink, faults included, byte for byte, over the recording's link framing\n"
+                     "(serial pty, or CAN FD / classic CAN on the private udp_multicast bus), virtual clock;\n"
+                     "writes run.mcap, summary.json, junit.xml and report.html.")
+    y.add_argument("mcap", type=Path, help="a run recording (run.mcap)")
+    _fsw_arguments(y)
+    y.add_argument("--out", type=Path, required=True, help="output folder")
+    y.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _montecarlo_parser(command) -> None:
@@ -128,8 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)        # bad arguments: argparse exits 2
     if args.command == "run":
         return _run(args, argv)
+    if args.command == "replay":
+        return _replay(args, argv)
     return {"montecarlo": _montecarlo, "recover": _recover, "report": _report, "profiles": _profiles,
-            "validate": _validate}[args.command](args)
+            "validate": _validate, "export": _export}[args.command](args)
 
 
 def _profiles(_args: argparse.Namespace) -> int:
@@ -292,6 +322,57 @@ def _recover(args: argparse.Namespace) -> int:
     state = "was already complete" if done.was_complete else "was cut short"
     print(f"hil: {args.mcap} {state}: {done.messages} messages written to {done.path} (hil report reads it)")
     return EXIT_PASS
+
+
+def _export(args: argparse.Namespace) -> int:
+    from harness.export import ExportError, export_run
+    if (problem := _unwritable(args.out.parent)) is not None:
+        print(f"hil: cannot write {args.out}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        done = export_run(args.mcap, args.out, args.format)
+    except (ExportError, OSError) as err:
+        print(f"hil: cannot export {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cut = "" if done.complete else " (the recording was cut short: what it holds)"
+    print(f"hil: {done.frames} frames written to {args.out}{cut}: {done.downlink} downlink (Tx), {done.uplink} "
+          f"uplink (Rx), {done.error_frames} error frames, {done.dropped} dropped by fault injection not written")
+    return EXIT_PASS
+
+
+def _replay(args: argparse.Namespace, argv: list[str]) -> int:
+    from harness.recording import NotARunRecording, recorded_link
+    if (args.fsw_cmd is not None and not args.fsw_cmd.strip()) or \
+            (args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd):
+        print(f"hil: --fsw {args.fsw!r} / --fsw-cmd: expected build47, build49, ours or external, or a command line",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        kind = recorded_link(args.mcap)
+    except NotARunRecording as err:
+        print(f"hil: cannot replay {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if (problem := _unwritable(args.out)) is not None:
+        print(f"hil: cannot write the output folder {args.out}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        if kind != "serial" and can_needs_private_netns(None):
+            if os.environ.get(netns.NETNS_ENV) != "1":
+                return netns.reexec_in_private_netns(argv)   # this same command, inside
+            netns.prepare_loopback_multicast()
+    except netns.NetnsError as err:
+        print(f"hil: replay broke: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    from harness.replay import ReplayError, replay
+    try:
+        result = replay(args.mcap, args.fsw_cmd or args.fsw, args.out, progress=not args.no_progress)
+    except (ProfileError, ReplayError) as err:
+        print(f"hil: cannot replay {args.mcap}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, netns.NetnsError, can.CanError, serial.SerialException) as err:
+        print(f"hil: replay broke: cannot open the link: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    return _conclude(result.summary, result.exit_code, result.broken_detail, result.outputs)
 
 
 def _report(args: argparse.Namespace) -> int:

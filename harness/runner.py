@@ -13,6 +13,7 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator, Protocol
 
 from tqdm import tqdm
 
@@ -24,13 +25,24 @@ from harness.options import EXIT_BROKEN, EXIT_FAIL, EXIT_PASS, Link, RunOptions,
 from harness.profile import Profile
 from harness.recording import RunReader, RunRecorder
 from harness.report import RecordingInfo
-from harness.scenario import Scenario
+from harness.scenario import MajorFrame, Scenario
 from harness.tap import TappedTransport
 from harness.scoring import Summary
 from devices.ssiru import imu_clock_from_profile
 
 SERIAL_WINDOW = 4          # major frames in flight at most (a pty buffers ~15 of them)
 FRAMES_PER_SECOND = {"canfd": 215, "can": 1180}    # both directions, paper profile with an attitude FSW
+
+
+class FrameSource(Protocol):
+    """Where a run's major frames come from when not from its profile's Scenario (`hil replay`:
+    harness.replay.RecordedDownlink). Its frames go through the same loop, recorder and scoring."""
+    profile: Profile            # as the frames were drawn (dispersed): its IMU clock times the frames
+    metadata: dict[str, str]    # added to the recording's run metadata
+
+    def major_frames(self, duration_s: float) -> Iterator[MajorFrame]: ...
+
+    def downlink_faults(self, link_kind: str) -> DownlinkFaults: ...
 
 
 @contextmanager
@@ -106,16 +118,17 @@ def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: 
         session.stop(last)
 
 
-def run(profile: Profile, options: RunOptions) -> RunResult:
+def run(profile: Profile, options: RunOptions, source: FrameSource | None = None) -> RunResult:
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     seed = profile.run.seed if options.seed is None else options.seed
     duration = profile.run.duration_s if options.duration is None else options.duration
-    scenario = Scenario(profile, seed)
+    scenario = Scenario(profile, seed) if source is None else source
     link = open_link(options)              # before the FSW: nothing it sends is missed
     try:
         argv = fsw_command(options.fsw, link.fsw_serial_url)
         metadata = run_metadata(profile, options, seed, duration, link, argv)
+        metadata["run"].update(source.metadata if source is not None else {})
         analysis = RunAnalysis(scoring_setup(profile, {**metadata["run"], "profile_name": profile.run.name}),
                                duration, out)
         recorder = RunRecorder(out / "run.mcap", metadata)
@@ -123,7 +136,8 @@ def run(profile: Profile, options: RunOptions) -> RunResult:
         link.close()
         raise
     clock = imu_clock_from_profile(scenario.profile.imu_clock, float(profile.run.start_met))
-    session = LinkSession(link, recorder, DownlinkFaults(profile.faults, link.kind, seed), None, clock,
+    faults = DownlinkFaults(profile.faults, link.kind, seed) if source is None else source.downlink_faults(link.kind)
+    session = LinkSession(link, recorder, faults, None, clock,
                           float(profile.run.start_met), str(options.clock), options.ack_timeout_s,
                           options.ready_timeout_s, _window(options, link), analysis.add)
     broken = ""

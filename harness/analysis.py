@@ -11,7 +11,9 @@ from harness.recording import Event, RunReader, SecondRecord
 from harness.recording.batch import RecordBatch, batches
 from harness.report import SERIES_FILE, FigureData, RecordingInfo, SeriesWriter, write_reports
 from harness.scoring import Scorer, ScoringSetup, Summary
+from harness.dispersions import disperse
 from harness.scoring.faults import injected_faults
+from harness.scoring.notes import CalibrationGap
 
 BATCH_FRAMES = 128
 
@@ -28,7 +30,8 @@ def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:
                         profile.scoring.warmup_s, profile.scoring.attitude_warmup_s, profile.criteria,
                         profile=str(metadata.get("profile_name") or profile.run.name), fsw=str(metadata.get("fsw", "")),
                         link=str(metadata.get("link", "")), clock=str(metadata.get("clock", "")), seed=seed,
-                        faults=injected_faults(profile))
+                        faults=injected_faults(profile),
+                        calibration=CalibrationGap.of(disperse(profile, seed)[0] if seed is not None else profile))
 
 
 class RunAnalysis:

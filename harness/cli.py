@@ -398,6 +398,8 @@ def _conclude(summary, exit_code: int, broken: str, outputs: dict[str, Path]) ->
             print(f"hil: FAILED {c.name}")
     if exit_code == 0:
         print("hil: PASSED every criterion")
+    for note in summary.notes:
+        print(f"hil: NOTE: {note}")
     for name, path in outputs.items():
         print(f"hil: {name}: {path}")
     return exit_code

@@ -116,6 +116,9 @@ METRICS: dict[str, Metric] = {
     "tracker_only_entries": Metric("", "entries into tracker-only mode"),
     "tracker_only_exits": Metric("", "exits from tracker-only mode"),
     "tracker_only_seconds": Metric("s", "seconds in tracker-only mode"),
+    # the FSW's loaded gyro calibration against the true errors (harness.scoring.notes)
+    "gyro_calibration_gap_arcsec": Metric("arcsec", "largest |true - loaded| gyro misalignment du or dv"),
+    "gyro_calibration_gap_ppm": Metric("ppm", "largest |true - loaded| gyro scale factor (symmetric or asymmetric)"),
     # the run itself
     "realtime_factor": Metric("", "simulated seconds per wall second"),
     "harness_cpu_ms_per_s": Metric("ms/s", "harness CPU per simulated second"),

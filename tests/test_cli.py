@@ -232,3 +232,18 @@ def test_the_metric_registry_is_what_the_docs_list_and_what_runs_write(tmp_path)
     written = json.loads((tmp_path / "o" / "summary.json").read_text())["metrics"]
     assert set(written) <= set(METRICS), set(written) - set(METRICS)
     assert len(written) > 100
+
+
+def test_an_uncalibrated_pass_says_so_and_names_what_it_found_failing(tmp_path, capsys):
+    """paper_burst loads no gyro calibration: the verdict comes with the notes, on the console,
+    in summary.json and beside the banner of the report."""
+    assert main(["run", "paper_burst", "--duration", "500", "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["notes"] and summary["notes"][0].startswith("uncalibrated FSW")
+    assert summary["metrics"]["gyro_calibration_gap_arcsec"] == 839.0        # Table 7's largest du, dv
+    assert all(f"hil: NOTE: {note}" in out for note in summary["notes"])
+    report = (tmp_path / "o" / "report.html").read_text()
+    assert report.index("uncalibrated FSW") < report.index("<table")
+    # with the calibration the bias truth already holds, the filter's bias error is small
+    assert summary["metrics"]["bias_error_max_deg_h"] < 0.02

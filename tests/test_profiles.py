@@ -96,3 +96,12 @@ def test_criterion_limits():
     assert upper.passes(2.0) and not upper.passes(2.0001)
     assert lower.passes(1.0) and not lower.passes(0.999)
     assert upper.label == "rejected_samples <= 2" and lower.label == "time_tag_samples >= 1"
+
+
+def test_shipped_profiles_load_their_gyro_calibration_or_say_they_do_not():
+    from harness.profile import load_profile, shipped_profiles
+    from harness.scoring.notes import CalibrationGap
+    for name, path in shipped_profiles().items():
+        profile = load_profile(path)
+        if CalibrationGap.of(profile).uncalibrated:
+            assert "uncalibrated on purpose" in profile.run.description, name

@@ -20,7 +20,7 @@ from synthetic_runs import START, Synthetic, record, records
 
 CRITERIA = [Criterion(metric="time_tag_error_max_ms", max=2.0), Criterion(metric="stale_truth", max=0),
             Criterion(metric="no_such_metric", min=1)]
-SUMMARY_KEYS = {"passed", "profile", "fsw", "link", "clock", "seed", "sim_seconds", "wall_seconds",
+SUMMARY_KEYS = {"passed", "profile", "fsw", "link", "clock", "seed", "sim_seconds", "wall_seconds", "notes",
                 "criteria", "metrics", "broken", "faults"}
 
 

@@ -123,3 +123,22 @@ def test_no_fsw_output_makes_timing_metrics_missing(tmp_path):
     m = _run(tmp_path, s).metrics
     assert m["time_tag_error_rms_ms"] is None and m["rate_error_max_deg_s"] is None
     assert m["samples_missing"] == 200 and np.isfinite(m["realtime_factor"])
+
+
+def test_notes_name_failing_consistency_figures_no_criterion_judges():
+    from harness.scoring.notes import CalibrationGap, notes
+    metrics = {"nees_samples": 100, "nees_mean": 88702.0, "nees_effective_bound_low": 5.45,
+               "nees_effective_bound_high": 6.58, "nees_mean_in_effective_bounds": 0,
+               "nis_samples": 100, "nis_mean": 1.0, "nis_effective_bound_low": 2.9, "nis_effective_bound_high": 3.1,
+               "nis_mean_in_effective_bounds": 0, "bias_within_3sigma_fraction": 0.0,
+               "attitude_within_3sigma_fraction": 0.998}
+    found = notes(metrics, [], CalibrationGap(0.0, 0.0))
+    assert len(found) == 3
+    assert "mean 8.87e+04 outside its 95 % interval [5.45, 6.58], overconfident" in found[0]
+    assert "tracker NIS mean 1 outside" in found[1] and "conservative" in found[1]
+    assert found[2].startswith("gyro bias errors inside the filter's 3-sigma: 0 %")
+    judged = [Criterion(metric="nees_mean", max=7.0), Criterion(metric="bias_within_3sigma_fraction", min=0.9)]
+    assert len(notes(metrics, judged, CalibrationGap(0.0, 0.0))) == 1            # only NIS is left unjudged
+    assert notes({}, [], CalibrationGap(839.0, 0.5))[0].startswith("uncalibrated FSW: its [fsw_params] gyro "
+                                                                    "calibration is up to 839 arcsec")
+    assert notes({}, [], CalibrationGap(0.5, 0.5)) == []

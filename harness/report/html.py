@@ -10,6 +10,7 @@ from harness.scoring import Summary
 CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1100px}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:2px 8px;text-align:left}
 .pass{background:#d4f7d4}.fail{background:#f9d0d0}.banner{font-size:1.6em;padding:.4em;margin:.5em 0}
+.notes{background:#fff3cd;border:2px solid #b58900;padding:.3em .6em;margin:.5em 0}
 .broken{background:#f4b400;font-size:1.3em;padding:.5em;border:3px solid #a00}
 pre{background:#f4f4f4;padding:.5em;overflow:auto}
 img{max-width:100%}"""
@@ -112,6 +113,9 @@ def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
             f"clock {escape(summary.clock)}, seed {summary.seed}</div>")
     if summary.broken:
         head += f'<div class="broken">Run broken: {escape(summary.broken)}</div>'
+    if summary.notes:                   # beside the verdict, never only deep in the tables
+        head += ('<div class="notes"><b>Not judged by any criterion, but found:</b><ul>'
+                 + "".join(f"<li>{escape(note)}</li>" for note in summary.notes) + "</ul></div>")
     info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
             f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
     figs = _figures(figures)

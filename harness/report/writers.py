@@ -12,7 +12,7 @@ from harness.report.html import RecordingInfo, render_html
 from harness.scoring import Summary
 
 SUMMARY_KEYS = ("passed", "profile", "fsw", "link", "clock", "seed", "sim_seconds", "wall_seconds",
-                "criteria", "metrics", "broken", "faults")
+                "criteria", "metrics", "broken", "faults", "notes")
 
 
 def summary_json(summary: Summary) -> str:

@@ -23,6 +23,7 @@ from harness.scoring.attitude import AttitudeScore
 from harness.scoring.attitude_join import AttitudeJoiner
 from harness.scoring.counts import BurstScore, DriftScore, InterfaceScore, LinkScore, PacingScore
 from harness.scoring.faults import InjectedFault
+from harness.scoring.notes import CalibrationGap, notes
 from harness.scoring.joins import FrameJoin, TruthJoiner
 from harness.scoring.summary import Summary, broken_reason, evaluate
 from harness.scoring.timing import TimingScore
@@ -41,6 +42,7 @@ class ScoringSetup:
     clock: str = ""
     seed: int | None = None
     faults: Sequence[InjectedFault] = ()     # what the profile injects (harness.scoring.faults)
+    calibration: CalibrationGap | None = None   # loaded gyro calibration vs the true errors
 
 
 @dataclass
@@ -114,9 +116,11 @@ class Scorer:
         exits = [e.details.get("peak_rss_kb") for e in events if e.kind == "fsw_exit"]
         metrics["fsw_peak_rss_mb"] = exits[-1] / 1024 if exits and exits[-1] else None
         metrics.update(cpu_metrics(events, self.sim_seconds))
+        if self.setup.calibration is not None:
+            metrics.update(self.setup.calibration.metrics())
         results = evaluate(self.setup.criteria, metrics)
         broken = broken_reason(events, complete)
         s = self.setup
         return Summary(broken is None and all(r.passed for r in results), s.profile, s.fsw, s.link, s.clock, s.seed,
                        float(self.sim_seconds), self.wall_seconds, results, metrics, broken,
-                       [f.row(metrics) for f in s.faults])
+                       [f.row(metrics) for f in s.faults], notes(metrics, s.criteria, s.calibration))

@@ -37,6 +37,7 @@ class Summary:
     metrics: dict = field(default_factory=dict)
     broken: str | None = None
     faults: list[dict] = field(default_factory=list)   # injected faults and their evidence (scoring.faults)
+    notes: list[str] = field(default_factory=list)     # what the verdict must not hide (scoring.notes)
 
     def to_dict(self) -> dict:
         """JSON-safe (non-finite floats -> None), keys as in summary.json."""

@@ -20,12 +20,12 @@ from collections.abc import Collection, Mapping, Sequence
 
 import can
 import serial
-from can.interfaces.udp_multicast.utils import unpack_message
 from serial.urlhandler import protocol_socket as serial_socket
 
 from .errors import HilError
 from .framing import Frame, Framing, Received, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
+from .udp_datagram import pack_datagram, unpack_datagram
 from .udp_filter import attach_id_filter
 
 READ_BLOCK = 65536          # socket:// reports in_waiting as 0/1: always ask for a large block
@@ -257,37 +257,36 @@ class _TokenBucket:
 
 
 class _UdpBulk:
-    """A udp_multicast bus in bulk. Drained: its socket read without blocking (MSG_DONTWAIT) until
-    empty, each datagram decoded by python-can's own udp_multicast codec (unpack_message): half the
-    cost of a bus.recv() per frame, which selects and checks every Message on its own. With
-    receive_ids, a kernel filter (icd.udp_filter) drops the other ids (the process's own frames).
-    Sent: one Message object refilled per frame (this bus packs it inside send)."""
+    """A udp_multicast bus in bulk, on its own socket (the bus's, our handle), below python-can's
+    per-frame layers but in its wire format (icd.udp_datagram). Drained: read without blocking
+    (MSG_DONTWAIT) until empty, each datagram's msgpack map read for id and data only (no Message
+    built). Sent: one sendto per frame to the bus's group. With receive_ids, a kernel filter
+    (icd.udp_filter) drops the other ids (the process's own frames)."""
 
     def __init__(self, bus: can.BusABC, receive_ids: Collection[int] | None) -> None:
         self.bus = bus
         self.sock = socket.socket(fileno=os.dup(bus.fileno()))    # the same socket, our own handle
         self.fd = bus.protocol == can.CanProtocol.CAN_FD
         self.kernel_filter = bool(receive_ids) and attach_id_filter(self.sock, receive_ids)
-        self._out = can.Message(is_extended_id=False, check=False)
+        self.destination = bus._multicast._send_destination       # the group and port the bus sends to
 
     def send(self, can_id: int, data: bytes, is_fd: bool) -> None:
-        m = self._out
-        m.arbitration_id, m.data, m.dlc, m.is_fd, m.bitrate_switch = can_id, data, len(data), is_fd, is_fd
-        self.bus.send(m)
+        self.sock.sendto(pack_datagram(can_id, data, is_fd), self.destination)
 
     def wait(self, timeout: float) -> bool:
         return bool(select.select([self.sock], [], [], max(timeout, 0.0))[0])
 
-    def read(self) -> list[can.Message]:
+    def read(self) -> list[tuple[int, bytes]]:
+        """(id, data) of each data frame queued; a classic bus ignores FD frames, as python-can does."""
         out = []
         while True:
             try:
-                data = self.sock.recv(4096, socket.MSG_DONTWAIT)
+                datagram = self.sock.recv(4096, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 return out
-            msg = unpack_message(data, check=False)
-            if self.fd or not msg.is_fd:          # a classic bus ignores FD frames, as python-can does
-                out.append(msg)
+            frame = unpack_datagram(datagram)
+            if frame is not None and (self.fd or not frame[2]):
+                out.append(frame[:2])
 
     def close(self) -> None:
         self.sock.close()
@@ -364,11 +363,13 @@ class CanTransport(Transport):
             while msg is not None:
                 messages.append(msg)
                 msg = self.bus.recv(0.0)
+            messages = [(m.arbitration_id, bytes(m.data)) for m in messages
+                        if not (m.is_error_frame or m.is_remote_frame)]
         keep = self.receive_ids
-        for msg in messages:
-            if not (msg.is_error_frame or msg.is_remote_frame) and (keep is None or msg.arbitration_id in keep):
-                self._ids.append(msg.arbitration_id)
-                self._datas.append(bytes(msg.data))
+        for can_id, data in messages:
+            if keep is None or can_id in keep:
+                self._ids.append(can_id)
+                self._datas.append(data)
 
     def close(self) -> None:
         if self._udp is not None:

@@ -11,7 +11,10 @@ import threading
 import uuid
 from pathlib import Path
 
+import can
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 import serial
 
 from icd.framing import Frame, make_framing
@@ -332,3 +335,26 @@ def test_kernel_id_filter_keeps_only_the_given_ids_of_python_can_datagrams():
     finally:
         rx.close()
         tx.close()
+
+
+@given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=64), is_fd=st.booleans())
+def test_udp_datagrams_are_python_can_s_own_bytes(can_id, data, is_fd):
+    """icd.udp_datagram packs what python-can's udp_multicast pack_message packs for the same frame,
+    and reads back what unpack_message reads, from the bench's datagrams and from python-can's."""
+    from can.interfaces.udp_multicast.utils import pack_message, unpack_message
+    from icd.udp_datagram import pack_datagram, unpack_datagram
+    frame = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=is_fd,
+                        bitrate_switch=is_fd, check=False)
+    assert pack_datagram(can_id, data, is_fd) == pack_message(frame)
+    theirs = can.Message(timestamp=1.5e9, arbitration_id=can_id, data=data, is_extended_id=False, is_fd=is_fd,
+                         channel="can0", check=False)
+    read = unpack_message(pack_message(theirs))
+    assert unpack_datagram(pack_message(theirs)) == (read.arbitration_id, bytes(read.data), read.is_fd)
+
+
+def test_udp_datagrams_that_are_no_data_frame_are_skipped():
+    from can.interfaces.udp_multicast.utils import pack_message
+    from icd.udp_datagram import unpack_datagram
+    assert unpack_datagram(pack_message(can.Message(arbitration_id=1, is_error_frame=True))) is None
+    assert unpack_datagram(pack_message(can.Message(arbitration_id=1, is_remote_frame=True))) is None
+    assert unpack_datagram(b"\x93\x01\x02") is None and unpack_datagram(b"") is None

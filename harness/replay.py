@@ -18,7 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from harness.dispersions import disperse
-from harness.profile import Profile, parse_profile
+from harness.profile import FaultsSection, Profile, parse_profile
 from harness.recording import FAULTS, Frames, RunReader, SecondRecord, recorded_link
 from harness.options import RunOptions, RunResult
 from harness.runner import run
@@ -48,10 +48,19 @@ class RecordedFaults:
     The frames the session encodes are checked against the recorded ones (where no corruption
     changed them), so a recording that no longer matches its messages fails loudly."""
     active = True            # always: the recorded frames are what is sent, faults or not
+    faults = FaultsSection()  # no link loss of its own: a recorded loss is in the recorded frames
+    RECORDED = 1             # decide()'s code for every message: realise() hands back the recording's
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._groups: deque[_Group] = deque()
+
+    def decide(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.full(n, self.RECORDED), np.zeros(n, np.int64)
+
+    def realise(self, code: int, detail: int, message: bytes, ids: list[int],
+                frames: list[bytes]) -> tuple[list[int], list[bytes], list[int]]:
+        return self.apply(len(message), ids, frames)
 
     def queue(self, second: int, groups: list[_Group]) -> None:
         if self._groups:

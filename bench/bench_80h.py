@@ -1,6 +1,6 @@
 """The 80-hour run: profiles/ea_80h.toml (290,000 s) against its first hour, side by side.
 
-For each FSW: `hil run` of 3,600 s and of the whole profile (serial, virtual clock), then
+For each FSW: `hil run` of 4,000 s (just past the warm-up) and of the whole profile (serial, virtual clock), then
 `hil report` of each recording. Prints wall time, real-time factor, peak RSS of the harness, the
 FSW and `hil report`, their ratio 80 h / 1 h (flat memory: within 1.2), MCAP bytes per simulated
 second, and the verdict. Prints figures; asserts nothing.
@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.hil_process import ROOT, mcap_bytes_per_second, run_hil, summary  # noqa: E402
 
 PROFILE = ROOT / "profiles" / "ea_80h.toml"
+SHORT_S = 4000.0     # the first hour and a little: a run within the profile's 3,600 s warm-up is refused
 
 
 def one(fsw: str, duration: float | None, out: Path) -> dict:
@@ -45,7 +46,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = args.out or Path(tmp)
         for fsw in args.fsw:
-            short = one(fsw, 3600.0, base / f"{fsw}-1h")
+            short = one(fsw, SHORT_S, base / f"{fsw}-1h")
             long = one(fsw, args.duration, base / f"{fsw}-80h")
             print(f"{fsw}: profiles/ea_80h.toml, serial, virtual clock")
             print(f"  {'':10s} {'sim s':>8s} {'wall s':>8s} {'x real':>7s} {'harness MB':>10s} {'FSW MB':>7s} "

@@ -2,7 +2,8 @@
 
 `python -m icd.dbc` rewrites icd/messenger_hil.dbc (committed; tests check it is current).
 Signals are little-endian at their byte offsets; the embedded S-SIRU message of IMU_PULL is
-unfolded into imu_* signals; HELLO's name is 24 8-bit signals; every message ends in `crc`.
+unfolded into imu_* signals; HELLO's name is 24 8-bit signals; every message ends in `crc`, which
+on CAN covers the frame's id too (docs/ICD.md 4.2); `imu_crc` is the S-SIRU message's own.
 """
 from __future__ import annotations
 
@@ -52,13 +53,19 @@ def _signal(name: str, offset: int, size: int, f: Field) -> Signal:
                   comment=f.doc or None)
 
 
-def layout_signals(cls: type[Message], offset: int = 0, prefix: str = "") -> list[Signal]:
+MESSAGE_CRC_DOC = "CRC-16/CCITT-FALSE over the preceding bytes"
+FRAME_CRC_DOC = ("CRC-16/CCITT-FALSE over the CAN id (2 bytes, little-endian) and the preceding bytes: "
+                 "the message CRC XOR a per-id constant (docs/ICD.md 4.2)")
+
+
+def layout_signals(cls: type[Message], offset: int = 0, prefix: str = "",
+                   crc_doc: str = MESSAGE_CRC_DOC) -> list[Signal]:
     """All signals of a message, CRC included, from its LAYOUT."""
     signals = []
     for f in cls.LAYOUT:
         signals += field_signals(f, offset, prefix)
         offset += struct.calcsize("<" + (f.code if f.code.endswith(("s", "x")) else f.code * f.count))
-    crc = Field("crc", "H", doc="CRC-16/CCITT-FALSE over the preceding bytes")
+    crc = Field("crc", "H", doc=crc_doc)
     return signals + [_signal(prefix + "crc", offset, 2, crc)]
 
 
@@ -75,7 +82,7 @@ def build_database() -> Database:
         for name, can_id in _frames(cls):
             messages.append(DbcMessage(
                 frame_id=can_id, name=name, length=canfd_length(cls.size()),
-                signals=layout_signals(cls), senders=[sender], is_fd=True,
+                signals=layout_signals(cls, crc_doc=FRAME_CRC_DOC), senders=[sender], is_fd=True,
                 comment=(cls.__doc__ or "").strip()))
     db = Database(messages=messages, nodes=[Node(HARNESS), Node(FSW)], version="1.0",
                   dbc_specifics=_canfd_specifics())

@@ -1,12 +1,14 @@
 """Link framings: how a Message becomes frames on a serial line, a CAN FD bus or a classic CAN bus.
 
 Every framing delivers only messages whose own CRC checks (icd.messages); the framing adds the
-CAN id (which message, and which tracker) and, for classic CAN, segmentation. See docs/ICD.md.
-The interfaces are in icd.framing_base, the serial framing in icd.serial_framing; this module
-holds the CAN framings and `make_framing`, and is where callers import all of them from.
+CAN id (which message, and which tracker), a check that covers the id, and, for classic CAN,
+segmentation. See docs/ICD.md. The interfaces are in icd.framing_base, the serial framing in
+icd.serial_framing; this module holds the CAN framings and `make_framing`, and is where callers
+import all of them from.
 """
 from __future__ import annotations
 
+import struct
 from binascii import crc_hqx
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -16,7 +18,64 @@ from .crc import INIT
 
 from .framing_base import (CAN_SEGMENT_PAYLOAD, CANFD_LENGTHS, SERIAL_DELIMITER, Decoder, Frame,  # noqa: F401
                            Framing, Received, can_segments, canfd_length)
+from .messages import message_types_by_id
 from .serial_framing import SerialDecoder, SerialFraming  # noqa: F401
+
+
+# --- the id check of both CAN framings -----------------------------------------------------
+#
+# A message's CRC covers its bytes, not the CAN id: on a bus without a CRC of its own
+# (udp_multicast) a flipped id bit would deliver a valid message under another id of the same
+# size (AST1/AST2, SYNC/ACK/STOP, FSW_ATTITUDE/FSW_ATT_COV). So on CAN the CRC's two bytes carry
+# crc(id_lo id_hi | body) instead of crc(body) (docs/ICD.md 4.2). CRC-16/CCITT-FALSE is linear,
+# so crc(id | body) = crc(body) ^ KEY[id] with KEY[id] = crc_hqx(zeros(size - 2), REGISTER[id] ^ INIT)
+# (REGISTER[id]: the register after the id's two bytes): sealing and opening a message is an XOR
+# of its CRC, checking it one crc_hqx from REGISTER[id], the cost of the plain check.
+
+_U16 = struct.Struct("<H")
+
+
+@lru_cache(maxsize=None)
+def _id_register(can_id: int) -> int:
+    return crc_hqx(_U16.pack(can_id & 0xFFFF), INIT)
+
+
+@lru_cache(maxsize=None)
+def _id_key(can_id: int, size: int) -> int:
+    """crc(id | body) ^ crc(body) for any body of size - 2 bytes."""
+    return crc_hqx(bytes(size - 2), _id_register(can_id) ^ INIT)
+
+
+class _IdCheck:
+    """Per known id: message size, REGISTER and KEY (the tables of the CAN encoders and decoders)."""
+
+    def __init__(self, sizes: dict[int, int]) -> None:
+        self.sizes = sizes
+        self.register = {can_id: _id_register(can_id) for can_id in sizes}
+        self.key = {can_id: _id_key(can_id, size) for can_id, size in sizes.items()}
+
+    def seal(self, can_id: int, message: bytes) -> bytes:
+        """The message with crc(id | body) in its CRC's place (its CRC XOR KEY: a wrong CRC stays wrong)."""
+        n = len(message)
+        if n < 2:
+            return message                 # no CRC to carry it (tests and fault injection only)
+        key = self.key.get(can_id) if self.sizes.get(can_id) == n else _id_key(can_id, n)
+        return message[:-2] + _U16.pack((message[-2] | message[-1] << 8) ^ key)
+
+    def open(self, can_id: int, data: bytes) -> bytes | None:
+        """The message in data[:size] with its own CRC back, if the id check passes; else None."""
+        size = self.sizes.get(can_id)
+        if size is None or len(data) < size:
+            return None
+        body, wire = data[:size - 2], data[size - 2] | data[size - 1] << 8
+        if crc_hqx(body, self.register[can_id]) != wire:
+            return None
+        return body + _U16.pack(wire ^ self.key[can_id])
+
+
+@lru_cache(maxsize=None)
+def _id_check() -> _IdCheck:
+    return _IdCheck({can_id: cls.size() for can_id, cls in message_types_by_id().items()})
 
 
 # --- CAN FD: one message per frame, zero padded -------------------------------------------
@@ -29,9 +88,9 @@ class CanFdFraming(Framing):
     is_fd = True
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        padding = _CANFD_PADDING
+        padding, seal = _CANFD_PADDING, _id_check().seal
         try:
-            frames = [m + padding[len(m)] for m in messages]
+            frames = [seal(i, m) + padding[len(m)] for i, m in zip(can_ids, messages)]
         except IndexError:
             raise ValueError(f"{max(map(len, messages))} bytes do not fit one CAN FD frame") from None
         return list(can_ids), frames, [1] * len(frames)
@@ -42,15 +101,19 @@ class CanFdFraming(Framing):
 
 class CanFdDecoder(Decoder):
     def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
-        """Decoder._checked inlined (one crc_hqx per frame is most of what is left)."""
-        out, sizes, failed = [], self._sizes, 0
+        """_IdCheck.open inlined (one crc_hqx per frame is most of what is left)."""
+        check = _id_check()
+        out, sizes, registers, keys, pack, failed = [], check.sizes, check.register, check.key, _U16.pack, 0
         for k, (can_id, data) in enumerate(zip(can_ids, datas)):
             size = sizes.get(can_id)
-            if size is None or len(data) < size or \
-                    crc_hqx(data[:size - 2], INIT) != data[size - 2] | data[size - 1] << 8:
+            if size is None or len(data) < size:
+                failed += 1
+                continue
+            body, wire = data[:size - 2], data[size - 2] | data[size - 1] << 8
+            if crc_hqx(body, registers[can_id]) != wire:
                 failed += 1
             else:
-                out.append((k, can_id, data[:size]))
+                out.append((k, can_id, body + pack(wire ^ keys[can_id])))
         self.corrupted += failed
         return out
 
@@ -72,12 +135,12 @@ class ClassicCanFraming(Framing):
         self._counters: dict[int, int] = {}   # per CAN id transfer counter, mod 16
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        ids, frames, counts, counters = [], [], [], self._counters
+        ids, frames, counts, counters, seal = [], [], [], self._counters, _id_check().seal
         for can_id, data in zip(can_ids, messages):
             counter = counters.get(can_id, 0)
             counters[can_id] = (counter + 1) % 16
             heads, pad, cuts = _segmenting(counter, len(data))
-            frames += map(bytes.__add__, heads, map((data + pad).__getitem__, cuts))
+            frames += map(bytes.__add__, heads, map((seal(can_id, data) + pad).__getitem__, cuts))
             ids += [can_id] * len(heads)
             counts.append(len(heads))
         return ids, frames, counts
@@ -96,14 +159,18 @@ class _Transfer:
 
 class ClassicCanDecoder(Decoder):
     """Reassembles per CAN id. A gap, repeat or reordering breaks the transfer (counted once) and
-    its remaining segments are ignored; a repeat of a delivered transfer counts too. A stray
-    segment of another transfer (its start lost, or late) is counted and leaves the open one alone."""
+    its remaining segments are ignored. The whole transfer again, from its first segment, after
+    the last one of its id ended (a duplicate transfer) is reassembled and delivered once more,
+    as the other framings deliver a repeated frame, and counted in `duplicates`, not `corrupted`.
+    A stray segment of another transfer (its start lost, or late) is counted and leaves the open
+    one alone. The message CRC, seeded with the id (_IdCheck), is the end check."""
 
     def __init__(self) -> None:
         super().__init__()
         self._transfers: dict[int, _Transfer] = {}
         self._orphans: dict[int, int] = {}       # per id: counter of a transfer seen without its start
         self._segments = {can_id: can_segments(size) for can_id, size in self._sizes.items()}
+        self._open = _id_check().open
 
     def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
         out, transfers, segments = [], self._transfers, self._segments
@@ -124,17 +191,23 @@ class ClassicCanDecoder(Decoder):
             if transfer.next_index < n:
                 continue
             transfer.state = "done"
-            message = self._checked(can_id, bytes(transfer.data))
-            if message is not None:
+            message = self._open(can_id, bytes(transfer.data))
+            if message is None:
+                self.corrupted += 1
+            else:
                 out.append((k, can_id, message))
         return out
 
     def _step(self, can_id: int, counter: int, index: int) -> _Transfer | None:
-        """The open transfer this segment extends, or None if it breaks, repeats or strays."""
+        """The transfer this segment starts or extends, or None if it breaks, repeats or strays."""
         current = self._transfers.get(can_id)
         if current is not None and current.counter == counter:
             if current.state == "open" and current.next_index == index:
                 return current
+            if index == 0 and current.state != "open":     # the ended transfer again: a duplicate
+                self.duplicates += 1
+                self._transfers[can_id] = _Transfer(counter)
+                return self._transfers[can_id]
             if current.state != "broken":
                 self.corrupted += 1
                 current.state = "broken"

@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .messages import Message, crc16, message_types_by_id
+from .messages import Message, message_types_by_id
 
 CANFD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 CAN_SEGMENT_PAYLOAD = 7            # classic CAN: 1 header byte + 7 data bytes per frame
@@ -67,6 +67,7 @@ class Decoder(ABC):
     def __init__(self) -> None:
         self.corrupted = 0          # frames/transfers that failed a check
         self.discarded_bytes = 0    # serial bytes skipped while resynchronising
+        self.duplicates = 0         # classic CAN: whole transfers repeated (others pass repeats on as they come)
         self._types = message_types_by_id()
         self._sizes = {can_id: cls.size() for can_id, cls in self._types.items()}
 
@@ -90,14 +91,6 @@ class Decoder(ABC):
     @abstractmethod
     def feed_indexed(self, can_ids: Sequence[int], datas: Sequence[bytes]) -> list[tuple[int, int, bytes]]:
         """Like feed_many, each message with the index of the frame (item of datas) that completed it."""
-
-    def _checked(self, can_id: int, data: bytes) -> bytes | None:
-        """The message of this id in data[:size] if its length and CRC check, else None (counted)."""
-        size = self._sizes.get(can_id)
-        if size is None or len(data) < size or crc16(data[:size - 2]) != int.from_bytes(data[size - 2:size], "little"):
-            self.corrupted += 1
-            return None
-        return data[:size]
 
 
 class Framing(ABC):

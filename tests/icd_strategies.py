@@ -1,6 +1,7 @@
 """Hypothesis strategies for every icd message, built from the LAYOUT tables (shared by icd tests)."""
 from __future__ import annotations
 
+import binascii
 import struct
 
 from hypothesis import strategies as st
@@ -34,3 +35,14 @@ def message_of(cls: type[Message]) -> st.SearchStrategy:
 
 
 any_message = st.sampled_from(ALL_MESSAGES).flatmap(message_of)
+
+
+def can_wire(can_id: int, message: bytes) -> bytes:
+    """A message as the CAN framings carry it (docs/ICD.md 4.2), written out from the spec: its
+    CRC's two bytes replaced by CRC-16/CCITT-FALSE over the id (u16 little-endian) and the body,
+    XORed with how far the message's own CRC is off (zero for a well-formed message)."""
+    if len(message) < 2:
+        return message                        # no CRC to carry the id check
+    body, own = message[:-2], int.from_bytes(message[-2:], "little")
+    off = own ^ binascii.crc_hqx(body, 0xFFFF)
+    return body + (binascii.crc_hqx(can_id.to_bytes(2, "little") + body, 0xFFFF) ^ off).to_bytes(2, "little")

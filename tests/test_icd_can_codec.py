@@ -1,4 +1,5 @@
-"""The CAN framings' faster encode/decode loops against the code they replace (copied here)."""
+"""The CAN framings' faster encode/decode loops against plain reference loops written from
+docs/ICD.md 4.2/4.3 (the CRC field carries the check over id and body: icd_strategies.can_wire)."""
 from __future__ import annotations
 
 import binascii
@@ -7,24 +8,29 @@ from hypothesis import given, settings, strategies as st
 
 from icd.framing import CANFD_LENGTHS, make_framing
 from icd.messages import message_types_by_id
+from icd_strategies import can_wire
 
 SIZES = {i: cls.size() for i, cls in message_types_by_id().items()}
 can_ids = st.one_of(st.sampled_from(sorted(SIZES)), st.integers(0, 0x7FF))
 
 
-def reference_canfd_encode(messages: list[bytes]) -> list[bytes]:
-    return [m + bytes(next(n for n in CANFD_LENGTHS if n >= len(m)) - len(m)) for m in messages]
+def reference_canfd_encode(can_ids, messages: list[bytes]) -> list[bytes]:
+    return [can_wire(i, m) + bytes(next(n for n in CANFD_LENGTHS if n >= len(m)) - len(m))
+            for i, m in zip(can_ids, messages)]
 
 
 def reference_canfd_decode(can_ids, datas) -> tuple[list, int]:
+    """Accepted: the id's size fits and the CRC field is the CRC over id + body; delivered: the
+    body with its own CRC (what the message had before it was sent)."""
     out, corrupted = [], 0
     for k, (can_id, data) in enumerate(zip(can_ids, datas)):
         size = SIZES.get(can_id)
-        if size is None or len(data) < size or \
-                binascii.crc_hqx(data[:size - 2], 0xFFFF) != int.from_bytes(data[size - 2:size], "little"):
+        if size is None or len(data) < size or binascii.crc_hqx(can_id.to_bytes(2, "little") + data[:size - 2],
+                                                               0xFFFF) != int.from_bytes(data[size - 2:size], "little"):
             corrupted += 1
         else:
-            out.append((k, can_id, data[:size]))
+            body = data[:size - 2]
+            out.append((k, can_id, body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little")))
     return out, corrupted
 
 
@@ -33,6 +39,7 @@ def reference_can_encode(counters: dict, can_ids, messages) -> tuple[list, list,
     for can_id, data in zip(can_ids, messages):
         counter = counters.get(can_id, 0)
         counters[can_id] = (counter + 1) % 16
+        data = can_wire(can_id, data)
         data += bytes(-(-len(data) // 7) * 7 - len(data))
         n = len(data) // 7
         frames += [bytes([counter << 4 | i]) + data[i * 7:(i + 1) * 7] for i in range(n)]
@@ -45,7 +52,7 @@ def reference_can_encode(counters: dict, can_ids, messages) -> tuple[list, list,
 @given(pairs=st.lists(st.tuples(can_ids, st.binary(max_size=64)), max_size=30))
 def test_canfd_encode_is_byte_identical(pairs):
     ids, messages = [i for i, _ in pairs], [m for _, m in pairs]
-    assert make_framing("canfd").encode_many(ids, messages) == (ids, reference_canfd_encode(messages), [1] * len(ids))
+    assert make_framing("canfd").encode_many(ids, messages) == (ids, reference_canfd_encode(ids, messages), [1] * len(ids))
 
 
 @settings(max_examples=200, deadline=None)
@@ -56,7 +63,7 @@ def test_canfd_decode_is_the_reference(frames):
     for can_id, data, well_formed in frames:
         if well_formed and can_id in SIZES:
             body = (data * SIZES[can_id])[:SIZES[can_id] - 2]
-            data = reference_canfd_encode([body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little")])[0]
+            data = reference_canfd_encode([can_id], [body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little")])[0]
         ids.append(can_id)
         datas.append(data)
     decoder = make_framing("canfd").decoder()

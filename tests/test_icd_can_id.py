@@ -85,7 +85,8 @@ def test_wire_carries_the_id_crc_and_delivers_the_message(cls, data):
     classic = make_framing("can").encode(msg, can_id)
     assert b"".join(f.data[1:] for f in classic)[:len(wire)] == wire
     for kind, frames in (("canfd", [fd]), ("can", classic)):
-        assert [t for f in frames for t in make_framing(kind).decoder().feed_tagged(f)] == [(can_id, msg)]
+        decoder = make_framing(kind).decoder()
+        assert [t for f in frames for t in decoder.feed_tagged(f)] == [(can_id, msg)]
 
 
 @pytest.mark.parametrize("kind", ["canfd", "can"])

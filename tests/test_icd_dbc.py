@@ -1,6 +1,7 @@
 """The committed DBC: current with the layouts, and cantools decodes bench frames to the field values."""
 from __future__ import annotations
 
+import binascii
 import math
 
 import cantools
@@ -77,9 +78,20 @@ def test_cantools_decodes_bench_frames(db, cls, data):
     decoded = db.decode_message(can_id, frame.data)
     for name, value in _physical(msg).items():
         assert math.isclose(decoded[name], value, rel_tol=1e-12, abs_tol=1e-300), name
-    assert decoded["crc"] == int.from_bytes(msg.encode()[-2:], "little")
+    # the frame's crc covers the id (docs/ICD.md 4.2); the S-SIRU message inside IMU_PULL keeps its own
+    body = msg.encode()[:-2]
+    assert decoded["crc"] == binascii.crc_hqx(can_id.to_bytes(2, "little") + body, 0xFFFF)
+    if isinstance(msg, ImuPull):
+        assert decoded["imu_crc"] == int.from_bytes(msg.imu[-2:], "little")
     raw = db.decode_message(can_id, frame.data, scaling=False)
     assert db.encode_message(can_id, raw, scaling=False) == frame.data   # the signals cover every byte
+
+
+def test_crc_comments_say_what_each_covers(db):
+    pull = db.get_message_by_name("IMU_PULL")
+    assert "CAN id" in pull.get_signal_by_name("crc").comment
+    assert "CAN id" not in pull.get_signal_by_name("imu_crc").comment
+    assert all("CAN id" in m.get_signal_by_name("crc").comment for m in db.messages)
 
 
 def test_units(db):

@@ -10,7 +10,7 @@ from icd.framing import Frame, make_framing
 from icd.messages import (ALL_MESSAGES, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello,
                           ImuPull, Stop, Sync,
                           TRACKER_CAN_IDS, TrackerMessage)
-from icd_strategies import any_message, message_of
+from icd_strategies import any_message, can_wire, message_of
 
 
 def feed_all(decoder, frames):
@@ -154,7 +154,7 @@ def test_canfd_padding(cls, data):
     msg = data.draw(message_of(cls))
     (frame,) = make_framing("canfd").encode(msg)
     assert (frame.arbitration_id, frame.is_fd, len(frame.data)) == (cls.CAN_ID, True, padded)
-    assert frame.data[:size] == msg.encode() and frame.data[size:] == bytes(padded - size)
+    assert frame.data[:size] == can_wire(cls.CAN_ID, msg.encode()) and frame.data[size:] == bytes(padded - size)
 
 
 def test_canfd_checks():
@@ -189,7 +189,7 @@ def test_can_segment_headers_and_payload():
     assert [f.data[0] for f in first] == [0x00, 0x01, 0x02, 0x03, 0x04, 0x05]
     assert [f.data[0] for f in second] == [0x10, 0x11, 0x12, 0x13, 0x14, 0x15]
     assert all(len(f.data) == 8 and not f.is_fd and f.arbitration_id == 0x100 for f in first)
-    assert b"".join(f.data[1:] for f in first) == msg.encode() + bytes(4)
+    assert b"".join(f.data[1:] for f in first) == can_wire(0x100, msg.encode()) + bytes(4)
 
 
 def test_can_counter_wraps_mod_16_per_id():
@@ -222,14 +222,14 @@ def test_can_repeated_single_frame_and_crc_failure():
     framing = make_framing("can")
     decoder = framing.decoder()
     (ack,) = framing.encode(Ack(9))
-    assert feed_all(decoder, [ack, ack]) == [Ack(9)]
-    assert decoder.corrupted == 1
+    assert feed_all(decoder, [ack, ack]) == [Ack(9), Ack(9)]        # a duplicate transfer (issue 10)
+    assert (decoder.corrupted, decoder.duplicates) == (0, 1)
     frames = framing.encode(_pull(4))
     frames[1] = Frame(frames[1].arbitration_id, flip(frames[1].data, 20))
     assert feed_all(decoder, frames) == []
-    assert decoder.corrupted == 2
+    assert decoder.corrupted == 1
     assert feed_all(decoder, [Frame(0x100, bytes(7)), Frame(0x555, bytes(8))]) == []
-    assert decoder.corrupted == 4
+    assert decoder.corrupted == 3
 
 
 def test_can_interleaved_ids_reassemble():
@@ -245,7 +245,8 @@ def test_can_interleaved_ids_reassemble():
 @given(n=st.integers(1, 40), faults=st.lists(st.tuples(
     st.sampled_from(["drop", "duplicate", "swap"]), st.integers(0, 10_000)), max_size=8))
 def test_can_faults_property(n, faults):
-    """Under drops, duplicates and swaps: only sent messages, in order, once; untouched ones all arrive."""
+    """Under drops, duplicates and swaps: only sent messages, in order, twice only if duplicated
+    (a whole transfer again is a duplicate transfer); untouched ones all arrive."""
     framing = make_framing("can")
     sent = [_pull(i) for i in range(n)]
     frames = [(i, f) for i, m in enumerate(sent) for f in framing.encode(m)]
@@ -262,5 +263,25 @@ def test_can_faults_property(n, faults):
             touched.update((frames[k][0], frames[k + 1][0]))
     got = feed_all(framing.decoder(), [f for _, f in frames])
     positions = [sent.index(m) for m in got]
-    assert positions == sorted(set(positions))
+    assert positions == sorted(positions)
+    assert all(p in touched for p in positions if positions.count(p) > 1)
     assert set(range(n)) - touched <= set(positions)
+
+
+def test_serial_keeps_the_longest_frame_without_a_delimiter():
+    """docs/ICD.md 4.1: without a delimiter only the last 63 bytes are kept: FSW_ATTITUDE's 58
+    message bytes + 2 id + 2 link CRC + 1 COBS code byte, worked by hand. A frame that starts
+    behind any amount of delimiter-free garbage is still found, and every garbage byte is counted."""
+    import re
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[1] / "docs" / "ICD.md").read_text()
+    kept = int(re.search(r"Without a delimiter only the last\s+(\d+) bytes", text).group(1))
+    assert kept == 58 + 2 + 2 + 1 == len(make_framing("serial").encode(FswAttitude(1, 7, 0, 1, 0, 2.0, (0, 0, 0, 1),
+                                                                                     (1.0, 2.0, 3.0), (4.0, 5.0, 6.0)))[0].data) - 1
+    framing = make_framing("serial")
+    decoder = framing.decoder()
+    assert decoder.feed(Frame(None, b"\x5a" * 1000)) == []
+    assert decoder.discarded_bytes == 1000 - kept
+    msg = FswAttitudeCov(3, (1.0,) * 6, (0.5,) * 3, 2.0, (0.25,) * 3)
+    assert decoder.feed(framing.encode(msg)[0]) == [msg]
+    assert (decoder.discarded_bytes, decoder.corrupted) == (1000, 0)

@@ -154,6 +154,7 @@ class _Transfer:
     counter: int
     state: str = "open"       # "open" (collecting), "broken" (counted), "done" (delivered)
     next_index: int = 0
+    repeat: bool = False      # started again after the transfer of this counter ended
     data: bytearray = field(default_factory=bytearray)
 
 
@@ -161,7 +162,8 @@ class ClassicCanDecoder(Decoder):
     """Reassembles per CAN id. A gap, repeat or reordering breaks the transfer (counted once) and
     its remaining segments are ignored. The whole transfer again, from its first segment, after
     the last one of its id ended (a duplicate transfer) is reassembled and delivered once more,
-    as the other framings deliver a repeated frame, and counted in `duplicates`, not `corrupted`.
+    as the other framings deliver a repeated frame, and counted in `duplicates` (once it checks),
+    not `corrupted`.
     A stray segment of another transfer (its start lost, or late) is counted and leaves the open
     one alone. The message CRC, seeded with the id (_IdCheck), is the end check."""
 
@@ -195,6 +197,7 @@ class ClassicCanDecoder(Decoder):
             if message is None:
                 self.corrupted += 1
             else:
+                self.duplicates += transfer.repeat
                 out.append((k, can_id, message))
         return out
 
@@ -205,8 +208,7 @@ class ClassicCanDecoder(Decoder):
             if current.state == "open" and current.next_index == index:
                 return current
             if index == 0 and current.state != "open":     # the ended transfer again: a duplicate
-                self.duplicates += 1
-                self._transfers[can_id] = _Transfer(counter)
+                self._transfers[can_id] = _Transfer(counter, repeat=True)
                 return self._transfers[can_id]
             if current.state != "broken":
                 self.corrupted += 1

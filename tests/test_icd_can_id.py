@@ -164,3 +164,18 @@ def test_can_fault_injection_duplicates_counted_as_duplicates():
     got = [ImuPull.decode(m) for _, m in decoder.feed_many(ids, frames)]
     assert got == [m for m in sent for _ in range(2)]
     assert (decoder.corrupted, decoder.duplicates) == (0, 20)
+
+
+def test_can_a_relabelled_copy_of_another_transfer_is_corrupt_not_duplicate():
+    """Segment 0 with the counter of the id's last transfer starts a repeat, but only one that
+    checks is a duplicate: AST1's next transfer relabelled as AST2 with AST2's last counter fails."""
+    framing = make_framing("can")
+    t = TrackerMessage(1, 1, 1.0, (1, 2, 3, 4), (1, 1, 1))
+    u = TrackerMessage(2, 1, 1.1, (1, 2, 3, 4), (1, 1, 1))
+    ast2 = framing.encode(t, 0x111)                         # AST2 counter 0
+    framing.encode(t, 0x110)                                # AST1 counter 0 ...
+    ast1 = framing.encode(u, 0x110)                         # ... then 1
+    relabelled = [Frame(0x111, bytes([f.data[0] & 0x0F]) + f.data[1:]) for f in ast1]   # counter 0
+    decoder = framing.decoder()
+    assert [m for f in ast2 + relabelled for m in decoder.feed(f)] == [t]
+    assert (decoder.corrupted, decoder.duplicates) == (1, 0)

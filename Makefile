@@ -1,6 +1,6 @@
 PY ?= python3
 
-.PHONY: install test bench bench-80h dbc clean
+.PHONY: install test bench bench-80h fuzz dbc clean
 
 install:
 	$(PY) -m pip install -e '.[test]'
@@ -20,6 +20,13 @@ bench:
 # factor, peak RSS of every process, MCAP bytes per simulated second.
 bench-80h:
 	$(PY) bench/bench_80h.py --fsw build49 ours build47
+
+# Fuzz every decoder (serial stream, CAN FD, classic-CAN reassembly, Message.decode) with 10^6 cases
+# each: crashes, misdecodes (messages delivered that were never sent) and peak memory per decoder;
+# exits 1 on a crash or a misdecode the checks guarantee against. The CI tests run a bounded
+# campaign (tests/test_icd_fuzz.py).
+fuzz:
+	$(PY) bench/fuzz.py --cases 1000000 --jobs 2
 
 # Regenerate the DBC from the message tables in icd/messages.py.
 dbc:

@@ -53,6 +53,7 @@ class _IdCheck:
         self.sizes = sizes
         self.register = {can_id: _id_register(can_id) for can_id in sizes}
         self.key = {can_id: _id_key(can_id, size) for can_id, size in sizes.items()}
+        self.key_at_size = {can_id << 7 | size: self.key[can_id] for can_id, size in sizes.items()}
 
     def seal(self, can_id: int, message: bytes) -> bytes:
         """The message with crc(id | body) in its CRC's place (its CRC XOR KEY: a wrong CRC stays wrong)."""
@@ -88,9 +89,14 @@ class CanFdFraming(Framing):
     is_fd = True
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        padding, seal = _CANFD_PADDING, _id_check().seal
+        check, padding, pack = _id_check(), _CANFD_PADDING, _U16.pack
+        keys = check.key_at_size          # _IdCheck.seal inlined for messages of their id's size
         try:
-            frames = [seal(i, m) + padding[len(m)] for i, m in zip(can_ids, messages)]
+            try:
+                frames = [m[:-2] + pack((m[-2] | m[-1] << 8) ^ keys[i << 7 | len(m)]) + padding[len(m)]
+                          for i, m in zip(can_ids, messages)]
+            except (KeyError, IndexError):    # unknown id, other length (tests, fault injection), too long
+                frames = [check.seal(i, m) + padding[len(m)] for i, m in zip(can_ids, messages)]
         except IndexError:
             raise ValueError(f"{max(map(len, messages))} bytes do not fit one CAN FD frame") from None
         return list(can_ids), frames, [1] * len(frames)

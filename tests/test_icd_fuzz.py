@@ -82,7 +82,8 @@ def _apply_frame_op(kind: str, frames: list[list], op: tuple, whole_transfer: di
     payload_lo = 1 if kind == "can" else 0                  # classic CAN: behind the header byte
     if name == "flip":
         span = (len(data) - payload_lo) * 8
-        frames[k][1] = flip_bits(data, sorted({b % span for b in op[2]}), payload_lo)
+        if span > 0:                                        # (a frame cut to nothing has no bits)
+            frames[k][1] = flip_bits(data, sorted({b % span for b in op[2]}), payload_lo)
     elif name == "burst":
         length = op[4]
         span = (len(data) - payload_lo) * 8

@@ -147,23 +147,21 @@ def test_can_a_repeated_segment_of_a_delivered_transfer_is_still_a_fault():
     assert (decoder.corrupted, decoder.duplicates) == (1, 0)
 
 
-def test_can_fault_injection_duplicates_counted_as_duplicates():
-    """Through the harness's own injector at duplicate probability 1: every message twice, no
-    corruption counted, one duplicate per message."""
-    from harness.links import DownlinkFaults
-    from harness.profile import FaultsSection
-    faults = DownlinkFaults(FaultsSection(duplicate_probability=1.0), "can", seed=3)
+def test_can_every_transfer_duplicated_counts_duplicates_only():
+    """The injector's duplicate (harness.links.DownlinkFaults: a clean second copy of a message's
+    whole transfer, right after it) on every message of several ids, counters wrapping: every
+    message twice, no corruption counted, one duplicate per message."""
     framing = make_framing("can")
-    sent = [_pull(i) for i in range(20)]
+    sent = [(0x100, _pull(i)) for i in range(20)] + [(0x110 + i % 2, TrackerMessage(i, 1, i * 0.1, (1, 2, 3, 4),
+                                                                                      (1, 1, 1))) for i in range(20)]
     ids, frames = [], []
-    for msg in sent:
-        i, f, _ = framing.encode_many([msg.CAN_ID], [msg.encode()])
-        i, f, _ = faults.apply(msg.size(), i, f)
-        ids, frames = ids + i, frames + f
+    for can_id, msg in sent:
+        i, f, _ = framing.encode_many([can_id], [msg.encode()])
+        ids, frames = ids + i + i, frames + f + f
     decoder = framing.decoder()
-    got = [ImuPull.decode(m) for _, m in decoder.feed_many(ids, frames)]
-    assert got == [m for m in sent for _ in range(2)]
-    assert (decoder.corrupted, decoder.duplicates) == (0, 20)
+    got = [(i, TYPES[i].decode(m)) for i, m in decoder.feed_many(ids, frames)]
+    assert got == [pair for pair in sent for _ in range(2)]
+    assert (decoder.corrupted, decoder.duplicates) == (0, 40)
 
 
 def test_can_a_relabelled_copy_of_another_transfer_is_corrupt_not_duplicate():

@@ -10,6 +10,7 @@ from harness.scoring import Summary
 CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1100px}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:2px 8px;text-align:left}
 .pass{background:#d4f7d4}.fail{background:#f9d0d0}.banner{font-size:1.6em;padding:.4em;margin:.5em 0}
+.notes{background:#fff3cd;border:2px solid #b58900;padding:.3em .6em;margin:.5em 0}
 .broken{background:#f4b400;font-size:1.3em;padding:.5em;border:3px solid #a00}
 pre{background:#f4f4f4;padding:.5em;overflow:auto}
 img{max-width:100%}"""
@@ -33,9 +34,10 @@ def _rows(pairs, cls=None) -> str:
 def _criteria_table(summary: Summary) -> str:
     if not summary.criteria:
         return "<p>No criteria in the profile.</p>"
-    rows = [(c.name, c.value, c.limit, "PASS" if c.passed else "FAIL") for c in summary.criteria]
-    body = _rows(rows, lambda r: f' class="{"pass" if r[3] == "PASS" else "fail"}"')
-    return "<table><tr><th>criterion</th><th>value</th><th>limit</th><th>result</th></tr>" + body + "</table>"
+    rows = [(c.name, c.value, c.limit, c.unit, "PASS" if c.passed else "FAIL") for c in summary.criteria]
+    body = _rows(rows, lambda r: f' class="{"pass" if r[4] == "PASS" else "fail"}"')
+    return ("<table><tr><th>criterion</th><th>value</th><th>limit</th><th>unit</th><th>result</th></tr>"
+            + body + "</table>")
 
 
 def _metadata(rec: "RecordingInfo") -> str:
@@ -84,6 +86,16 @@ def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
             f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
 
 
+def _faults(summary: Summary) -> str:
+    """The profile's injected faults, when and where, and the metrics that show what became of each."""
+    if not summary.faults:
+        return ""
+    rows = [(f["fault"], f["what"], f["from_met"], f["until_met"],
+             ", ".join(f"{k} = {_fmt(v)}" for k, v in f["evidence"].items())) for f in summary.faults]
+    return ("<h2>Injected faults</h2><table><tr><th>fault</th><th>on</th><th>from MET</th><th>until MET</th>"
+            "<th>evidence</th></tr>" + _rows(rows) + "</table>")
+
+
 @dataclass
 class RecordingInfo:
     """What the report says about the recording itself."""
@@ -101,12 +113,15 @@ def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
             f"clock {escape(summary.clock)}, seed {summary.seed}</div>")
     if summary.broken:
         head += f'<div class="broken">Run broken: {escape(summary.broken)}</div>'
+    if summary.notes:                   # beside the verdict, never only deep in the tables
+        head += ('<div class="notes"><b>Not judged by any criterion, but found:</b><ul>'
+                 + "".join(f"<li>{escape(note)}</li>" for note in summary.notes) + "</ul></div>")
     info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
             f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
     figs = _figures(figures)
     metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
     title = escape(f"HIL run {summary.profile} {verdict}")
     return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
-            f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}"
+            f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}{_faults(summary)}"
             f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(rec)}"
             "</body></html>")

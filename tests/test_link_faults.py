@@ -72,7 +72,9 @@ def test_a_corrupted_message_fails_once_and_has_the_same_bit_wrong_on_every_link
             n = len(frames) - 1
             f_ids, f_data, codes = faults.realise(FAULT_CODES["corrupt"], detail, message, ids[:n], frames[:n])
             assert codes.count(FAULT_CODES["corrupt"]) == 1 and len(f_data) == n
-            wrong = np.frombuffer(_payload(kind, len(message), f_data), np.uint8) ^ np.frombuffer(message, np.uint8)
+            # against the clean frame's payload: on CAN the CRC field carries the id check (docs/ICD.md 4.2)
+            clean = np.frombuffer(_payload(kind, len(message), frames[:n]), np.uint8)
+            wrong = np.frombuffer(_payload(kind, len(message), f_data), np.uint8) ^ clean
             assert np.unpackbits(wrong).sum() == 1                # one bit of the message, nothing else
             bit = int(np.flatnonzero(np.unpackbits(wrong, bitorder="little"))[0])
             reference = DownlinkFaults(FaultsSection(corrupt_probability=1.0), "canfd", seed=3)
@@ -184,8 +186,6 @@ def test_the_fsw_receives_the_same_messages_on_every_link(runs):
 
 
 @needs_unshare
-@pytest.mark.xfail(strict=True, reason="classic CAN counts a duplicated transfer as corrupted (issue 10; "
-                                       "the icd fix is another change): remove this mark when it lands")
 def test_classic_can_counts_corrupted_messages_as_the_other_links(runs):
     assert runs["can"].messages(FswSecond)[-1].frames_corrupted == runs["serial"].messages(FswSecond)[-1].frames_corrupted
 

@@ -26,6 +26,7 @@ from harness.profile import parse_profile
 from harness.recording import Frames, RunReader, RunRecorder, writer
 from harness.options import RunOptions
 from harness.runner import run
+from icd_strategies import can_wire
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH = 1_091_513_756.0                 # 2004-08-03 06:15:56 UTC, written out independently
@@ -95,7 +96,8 @@ def _expected(mcap: Path, kind: str) -> Expected:
                     can_id, message = found or (0, b"")
                     pad = next(n for n in FD_LENGTHS if n >= len(message)) - len(message)
                     ids.append(can_id)
-                    data.append(message + bytes(pad) if found else b"")
+                    # the canfd framing's frame of it: the id check in the CRC field (docs/ICD.md 4.2)
+                    data.append(can_wire(can_id, message) + bytes(pad) if found else b"")
                 else:
                     error.append(False)
                     ids.append(int(frames.can_id[k]))

@@ -53,7 +53,10 @@ class _IdCheck:
         self.sizes = sizes
         self.register = {can_id: _id_register(can_id) for can_id in sizes}
         self.key = {can_id: _id_key(can_id, size) for can_id, size in sizes.items()}
-        self.key_at_size = {can_id << 7 | size: self.key[can_id] for can_id, size in sizes.items()}
+        # CAN FD, per (id << 7 | size): the key at the CRC's place in the message as a little-endian
+        # int, and the frame length (to_bytes pads with zeros at the end: one XOR seals and pads)
+        self.fd_seal = {can_id << 7 | size: (self.key[can_id] << 8 * (size - 2), canfd_length(size))
+                        for can_id, size in sizes.items()}
 
     def seal(self, can_id: int, message: bytes) -> bytes:
         """The message with crc(id | body) in its CRC's place (its CRC XOR KEY: a wrong CRC stays wrong)."""
@@ -89,16 +92,18 @@ class CanFdFraming(Framing):
     is_fd = True
 
     def encode_many(self, can_ids: Sequence[int], messages: Sequence[bytes]) -> tuple[list[int], list[bytes], list[int]]:
-        check, padding, pack = _id_check(), _CANFD_PADDING, _U16.pack
-        keys = check.key_at_size          # _IdCheck.seal inlined for messages of their id's size
+        check = _id_check()
+        padding, seals, as_int = _CANFD_PADDING, check.fd_seal, int.from_bytes
         try:
+            frames = []
+            for i, m in zip(can_ids, messages):       # _IdCheck.seal and the padding, as one int XOR
+                mask, length = seals[i << 7 | len(m)]
+                frames.append((as_int(m, "little") ^ mask).to_bytes(length, "little"))
+        except KeyError:                  # an unknown id or another length (tests, fault injection)
             try:
-                frames = [m[:-2] + pack((m[-2] | m[-1] << 8) ^ keys[i << 7 | len(m)]) + padding[len(m)]
-                          for i, m in zip(can_ids, messages)]
-            except (KeyError, IndexError):    # unknown id, other length (tests, fault injection), too long
                 frames = [check.seal(i, m) + padding[len(m)] for i, m in zip(can_ids, messages)]
-        except IndexError:
-            raise ValueError(f"{max(map(len, messages))} bytes do not fit one CAN FD frame") from None
+            except IndexError:
+                raise ValueError(f"{max(map(len, messages))} bytes do not fit one CAN FD frame") from None
         return list(can_ids), frames, [1] * len(frames)
 
     def decoder(self) -> CanFdDecoder:

@@ -30,11 +30,12 @@ import numpy as np
 from cobs.cobs import DecodeError, decode as cobs_decode
 
 from harness.recording import Frames, NotARunRecording, RunReader, SecondRecord, recorded_link
+from harness.recording.timebase import LAUNCH_EPOCH_NS
 from icd.framing import SERIAL_DELIMITER, make_framing
 from icd.serial_checks import ID_BYTES, LINK_CRC_BYTES, LinkChecks
 from icd.errors import HilError
 
-MESSENGER_LAUNCH_UNIX_S = 1_091_513_756.0      # 2004-08-03 06:15:56 UTC: MET 0
+MESSENGER_LAUNCH_UNIX_S = LAUNCH_EPOCH_NS / 1e9  # 2004-08-03 06:15:56 UTC: MET 0 (the recording's epoch)
 CHANNEL = 0
 WRITERS = {"blf": can.BLFWriter, "asc": can.ASCWriter, "csv": can.CSVWriter, "candump": can.CanutilsLogWriter}
 DROPPED = 2                                    # harness.recording.FAULTS: recorded, not sent

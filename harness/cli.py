@@ -22,6 +22,7 @@ import can
 import serial
 
 from harness import netns
+from harness.fsw_process import BUILTIN_FSWS, EXTERNAL
 from harness.links import can_needs_private_netns
 from harness.profile import ProfileError, load_profile, shipped_profiles
 
@@ -190,17 +191,34 @@ def _profile_and_fsw(args: argparse.Namespace):
     except ProfileError as err:
         print(f"hil: bad profile: {err}", file=sys.stderr)
         return None
-    if args.fsw_cmd is not None and not args.fsw_cmd.strip():
-        print("hil: --fsw-cmd is empty: give the FSW's command line, or leave it out for --fsw", file=sys.stderr)
-        return None
-    if (why := profile.too_short(args.duration)) is not None:
-        print(f"hil: --duration {args.duration:g}: {why}", file=sys.stderr)
-        return None
-    if args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd:
-        print(f"hil: --fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)",
-              file=sys.stderr)
+    if (problem := _fsw_problem(args)) is None and (why := profile.too_short(args.duration)) is not None:
+        problem = f"--duration {args.duration:g}: {why}"
+    if problem is not None:
+        print(f"hil: {problem}", file=sys.stderr)
         return None
     return profile
+
+
+def _fsw_problem(args: argparse.Namespace) -> str | None:
+    if args.fsw_cmd is not None and not args.fsw_cmd.strip():
+        return "--fsw-cmd is empty: give the FSW's command line, or leave it out for --fsw"
+    if args.fsw not in (*BUILTIN_FSWS, EXTERNAL) and not args.fsw_cmd:
+        return f"--fsw {args.fsw!r}: expected build47, build49, ours or external (or give --fsw-cmd)"
+    return None
+
+
+def _private_netns(argv: list[str], needed: bool, what: str) -> int | None:
+    """Over udp_multicast: re-execute this command inside a private namespace (its exit code), or,
+    already inside, prepare it (None). None also when no namespace is needed."""
+    try:
+        if needed:
+            if os.environ.get(netns.NETNS_ENV) != "1":
+                return netns.reexec_in_private_netns(argv)   # this same command, inside
+            netns.prepare_loopback_multicast()
+    except netns.NetnsError as err:
+        print(f"hil: {what} broke: {err}", file=sys.stderr)
+        return EXIT_BROKEN
+    return None
 
 
 def _run(args: argparse.Namespace, argv: list[str]) -> int:
@@ -214,14 +232,9 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
     if (problem := _unwritable(out_dir)) is not None:
         print(f"hil: cannot write the output folder {out_dir}: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        if args.link == "can" and can_needs_private_netns(args.can_interface):
-            if os.environ.get(netns.NETNS_ENV) != "1":
-                return netns.reexec_in_private_netns(argv)   # this same command, inside
-            netns.prepare_loopback_multicast()
-    except netns.NetnsError as err:
-        print(f"hil: run broke: {err}", file=sys.stderr)
-        return EXIT_BROKEN
+    needed = args.link == "can" and can_needs_private_netns(args.can_interface)
+    if (code := _private_netns(argv, needed, "run")) is not None:
+        return code
     from harness.runner import RunOptions, run   # the heavy imports only once the input is good
     options = RunOptions(
         fsw=args.fsw_cmd or args.fsw, link=args.link, framing=_framing(args), clock=args.clock,
@@ -342,10 +355,8 @@ def _export(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace, argv: list[str]) -> int:
     from harness.recording import NotARunRecording, recorded_link
-    if (args.fsw_cmd is not None and not args.fsw_cmd.strip()) or \
-            (args.fsw not in ("build47", "build49", "ours", "external") and not args.fsw_cmd):
-        print(f"hil: --fsw {args.fsw!r} / --fsw-cmd: expected build47, build49, ours or external, or a command line",
-              file=sys.stderr)
+    if (problem := _fsw_problem(args)) is not None:
+        print(f"hil: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
         kind = recorded_link(args.mcap)
@@ -355,14 +366,8 @@ def _replay(args: argparse.Namespace, argv: list[str]) -> int:
     if (problem := _unwritable(args.out)) is not None:
         print(f"hil: cannot write the output folder {args.out}: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        if kind != "serial" and can_needs_private_netns(None):
-            if os.environ.get(netns.NETNS_ENV) != "1":
-                return netns.reexec_in_private_netns(argv)   # this same command, inside
-            netns.prepare_loopback_multicast()
-    except netns.NetnsError as err:
-        print(f"hil: replay broke: {err}", file=sys.stderr)
-        return EXIT_BROKEN
+    if (code := _private_netns(argv, kind != "serial" and can_needs_private_netns(None), "replay")) is not None:
+        return code
     from harness.replay import ReplayError, replay
     try:
         result = replay(args.mcap, args.fsw_cmd or args.fsw, args.out, progress=not args.no_progress)

@@ -11,7 +11,6 @@ from harness.scoring.summary import CriterionResult
 from icd.errors import HilError
 
 EXIT_PASS, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 1, 2, 3
-BUILT_IN_FSWS = ("build47", "build49", "ours", "external")
 
 
 class OptionsError(HilError, ValueError):

@@ -112,11 +112,14 @@ class RunResult:
         return self.summary.metrics
 
     def __repr__(self) -> str:                   # what pytest shows beside a failed `assert result.passed`
-        verdict = "PASSED" if self.passed else ("BROKEN" if self.broken else "FAILED")
-        return f"<RunResult {verdict} {self.out_dir}: {self.explain()}>"
+        return f"<RunResult {self.verdict} {self.out_dir}: {self.explain()}>"
+
+    @property
+    def verdict(self) -> str:
+        return "PASSED" if self.passed else ("BROKEN" if self.broken else "FAILED")
 
     def explain(self) -> str:
         """One line per failing criterion (value, limit), or what broke the run."""
         lines = [f"run broke: {self.broken_detail}"] if self.broken else []
-        lines += [f"{c.name}: {c.value!r} (limit {c.limit!r}) {c.unit}".rstrip() for c in self.failed_criteria]
+        lines += [c.describe() for c in self.failed_criteria]
         return "; ".join(lines) or "every criterion passed"

@@ -59,9 +59,8 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
 
 
 def _describe(result) -> str:
-    verdict = "PASSED" if result.passed else ("BROKEN" if result.broken else "FAILED")
-    lines = [f"{verdict} {result.summary.fsw} on {result.summary.link}: {result.out_dir}/report.html"]
+    lines = [f"{result.verdict} {result.summary.fsw} on {result.summary.link}: {result.out_dir}/report.html"]
     if result.broken:
         lines.append(f"  broke: {result.broken_detail}")
-    lines += [f"  {c.name}: {c.value!r} (limit {c.limit!r}) {c.unit}".rstrip() for c in result.failed_criteria]
+    lines += [f"  {c.describe()}" for c in result.failed_criteria]
     return "\n".join(lines)

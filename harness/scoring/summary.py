@@ -22,6 +22,9 @@ class CriterionResult:
     passed: bool
     unit: str = ""          # the metric's (harness.metrics), for value and limit alike
 
+    def describe(self) -> str:
+        return f"{self.name}: {self.value!r} (limit {self.limit!r}) {self.unit}".rstrip()
+
 
 @dataclass
 class Summary:

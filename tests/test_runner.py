@@ -207,15 +207,20 @@ def test_realtime_paces_to_the_wall_clock(tmp_path):
     assert np.abs(drift).max() < 0.03
 
 
+def _realtime_hil(tmp: Path, *args: str, wait_s: float = 20.0, **popen) -> subprocess.Popen:
+    """`hil run` of PROFILE_TOML, 60 s in real time, into tmp; returned once its FSW has started."""
+    (tmp / "p.toml").write_text(PROFILE_TOML)
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), *args, "--clock",
+                             "realtime", "--duration", "60", "--out", str(tmp), "--no-progress"], cwd=ROOT, **popen)
+    deadline = time.monotonic() + wait_s
+    while not (tmp / "fsw.stderr.log").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return proc
+
+
 def test_sigterm_closes_the_recording(tmp_path):
-    (tmp_path / "p.toml").write_text(PROFILE_TOML)
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--clock",
-                             "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _realtime_hil(tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 20
-        while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
         time.sleep(3.0)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
@@ -233,14 +238,8 @@ def test_sigterm_closes_the_recording(tmp_path):
 def test_repeated_signals_still_give_the_reports(tmp_path):
     """SIGINT, then SIGTERM and SIGINT again while the harness closes the run and scores it: one
     orderly exit 3 with every report, no traceback."""
-    (tmp_path / "p.toml").write_text(PROFILE_TOML)
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--clock",
-                             "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _realtime_hil(tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 20
-        while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
         time.sleep(2.0)
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGINT):
             proc.send_signal(sig)
@@ -356,13 +355,7 @@ def _descendants(pid: int) -> list[int]:
 def test_sigkill_of_hil_outside_the_namespace_ends_the_run_inside(tmp_path):
     """The harness re-executed in the private namespace, and its FSW, stop when the `hil` the user
     started is SIGKILLed; the recording is finished and the run says it was interrupted."""
-    (tmp_path / "p.toml").write_text(PROFILE_TOML)
-    outer = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--link", "can",
-                              "--clock", "realtime", "--duration", "60", "--out", str(tmp_path), "--no-progress"],
-                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 30
-    while not (tmp_path / "fsw.stderr.log").exists() and time.monotonic() < deadline:
-        time.sleep(0.1)
+    outer = _realtime_hil(tmp_path, "--link", "can", wait_s=30.0, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(2.0)
     inside = [p for p in _processes_naming(str(tmp_path)) if p != outer.pid]
     left = inside + [d for p in inside for d in _descendants(p)]

@@ -204,7 +204,11 @@ def test_realtime_paces_to_the_wall_clock(tmp_path):
     assert len(latency) >= 3 and np.all((latency > 0) & (latency < 1.0))
     down = data.frames("down")
     drift = (down.wall - down.wall[0]) - (down.met - down.met[0])
-    assert np.abs(drift).max() < 0.03
+    # no drift: the frames keep to their MET on the wall clock, typically and still at the end
+    # (virtual-time pacing would be seconds ahead); a host stall delays a few frames only
+    last_second = down.met > down.met.max() - 1.0
+    assert np.median(np.abs(drift)) < 0.01 and np.abs(np.median(drift[last_second])) < 0.03
+    assert np.abs(drift).max() < 0.25
 
 
 def _realtime_hil(tmp: Path, *args: str, wait_s: float = 20.0, **popen) -> subprocess.Popen:

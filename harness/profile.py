@@ -167,6 +167,36 @@ class DispersionsSection(_Section):
     initial_attitude_deg: float = Field(default=0.0, ge=0)          # each axis, about the nominal
 
 
+EA_SPIN_DEG_S = 360.0 / 12_600.0          # one revolution per 3.5 h
+
+
+class ClosedLoopSection(_Section):
+    """The closed loop: the dynamics (dynamics.messenger_like) are the truth, the FSW's 50 Hz wheel
+    and thruster commands drive them; [motion] gives only the initial attitude and the first
+    segment's rate as the initial body rate."""
+    ea_spin_deg_s: float = Field(default=EA_SPIN_DEG_S, ge=-1.0, le=1.0)   # EA: about the Sun axis (+Y)
+    initial_mode: Literal["ea", "inertial"] = "ea"
+    sun_direction: Vec3 | None = None      # inertial unit vector to the Sun; None: -Y body at the start
+    initial_wheel_speed_rad_s: Vec4 = (100.0, -100.0, 100.0, -100.0)   # null-space bias: no net momentum
+    sun_sensor_noise_deg: float = Field(default=0.02, ge=0)
+
+
+class Command(_Section):
+    """One entry of the ground-command timeline: exactly one of bias_estimation, mode, tcm_dv_m_s."""
+    at_s: float = Field(ge=0)                       # seconds after start_met
+    bias_estimation: bool | None = None
+    mode: Literal["ea", "inertial"] | None = None
+    tcm_dv_m_s: float | None = Field(default=None, gt=0, le=100)   # TCM start: burn to this dV
+    tcm_max_burn_s: float = Field(default=600.0, gt=0)
+
+    @model_validator(mode="after")
+    def _one_command(self):
+        given = [k for k in ("bias_estimation", "mode", "tcm_dv_m_s") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("give exactly one of 'bias_estimation', 'mode' or 'tcm_dv_m_s'")
+        return self
+
+
 class Criterion(_Section):
     metric: str
     max: float | None = None
@@ -202,10 +232,18 @@ class Profile(_Section):
     trackers: TrackersSection = TrackersSection()
     faults: FaultsSection = FaultsSection()
     dispersions: DispersionsSection | None = None
+    closed_loop: ClosedLoopSection | None = None
+    commands: tuple[Command, ...] = ()
     fsw_params: dict[str, float | list[float]] = {}
     criteria: tuple[Criterion, ...] = ()
     source: str = ""   # the TOML text, kept for the record
     path: str = ""
+
+    @model_validator(mode="after")
+    def _commands_need_the_loop(self):
+        if self.commands and self.closed_loop is None:
+            raise ValueError("commands: ground commands need a [closed_loop] section (an open-loop FSW gets none)")
+        return self
 
     @model_validator(mode="after")
     def _scoreable(self):

@@ -56,6 +56,8 @@ class SecondTruth:
     bias_body_deg_h: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     # AST2-vs-AST1 true misalignment (3,) arcsec in AST2 axes (what Eq 2's q_err measures)
     ast2_rel_misalignment_arcsec: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    # closed loop only: the dynamics at the end of each 50 Hz cycle (harness.recording.layout.TRUTH_CONTROL rows)
+    control: np.ndarray | None = None
 
 
 @dataclass

@@ -34,6 +34,8 @@ QUATERNION_LSB = 1.0 / (1 << 30)    # tracker quaternion components, signed 32-b
 IMU_NOMINAL_LATENCY_S = 0.0005      # sample -> put, nominal (the put jitter adds to it)
 TRACKER_NOMINAL_LATENCY_S = 0.1     # measurement epoch -> time tag
 TRACKER_COV_LSB_RAD2 = (1e-12, 1e-12, 1e-11)  # nominal covariance coding x, y (cross-boresight), z
+SUN_ANGLE_LSB_RAD = 3.141592653589793 * (128.0 / 2**14) / 180.0   # 14-bit over +/-64 deg
+CONTROL_HZ = 50                     # control cycles per second: two pulls each
 READY_SECOND = 0xFFFF_FFFF          # ACK.second value that announces a started FSW
 
 # IMU status bits
@@ -200,6 +202,69 @@ class TrackerMessage(Message):
 TRACKER_CAN_IDS = {"ast1": 0x110, "ast2": 0x111}
 
 
+@dataclass(frozen=True, slots=True)
+class SunSensorMessage(Message):
+    """The digital Sun sensor head's two slit angles, read once per control cycle (closed loop)."""
+    seq: int
+    status: int
+    alpha: int
+    beta: int
+
+    NAME = "SUN_SENSOR"
+    CAN_ID = 0x120
+    LAYOUT = (
+        Field("seq", "B", doc="rolling message counter"),
+        Field("status", "B", doc="bit 0 valid: Sun in front of the head and within its field of view"),
+        Field("alpha", "h", 1, SUN_ANGLE_LSB_RAD, "rad", "atan2(s_x, s_z) in head axes (boresight +Z_S)"),
+        Field("beta", "h", 1, SUN_ANGLE_LSB_RAD, "rad", "atan2(s_y, s_z) in head axes"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class WheelTach(Message):
+    """The four wheel tachometers, read once per control cycle (closed loop)."""
+    seq: int
+    count: tuple[int, int, int, int]
+    speed: tuple[float, float, float, float]
+
+    NAME = "WHEEL_TACH"
+    CAN_ID = 0x130
+    LAYOUT = (
+        Field("seq", "B", doc="rolling message counter"),
+        Field("spare", "x"),
+        Field("count", "H", 4, 1.0, "count", "wrapping pulse counters, wheels 1-4"),
+        Field("speed", "f", 4, 1.0, "rad/s", "speed from the pulses since the last reading, relative to the body"),
+    )
+
+
+# ground commands (GROUND_CMD.opcode; docs/ICD.md 3.6)
+CMD_BIAS_ESTIMATION = 1     # arg[0] 0: off (the estimate is zeroed and held), 1: on
+CMD_MODE = 2                # arg[0] a MODE_* value
+CMD_TCM = 3                 # arg[0] target dV (m/s) along the thrust axis, arg[1] longest burn (s)
+MODE_EA = 0                 # Earth acquisition: Sun axis on the Sun sensor, spin about it at the command
+MODE_INERTIAL = 1           # hold the attitude estimate at its value when the mode was entered
+MODE_TCM = 2                # inertial hold while the thrusters burn to the dV target
+
+
+@dataclass(frozen=True, slots=True)
+class GroundCommand(Message):
+    """A command from the ground, delivered on the bus before the control cycle it is due in."""
+    seq: int
+    opcode: int
+    met: float
+    arg: tuple[float, float, float]
+
+    NAME = "GROUND_CMD"
+    CAN_ID = 0x150
+    LAYOUT = (
+        Field("seq", "H", doc="command counter since the start of the run"),
+        Field("opcode", "B", doc="CMD_*: 1 bias estimation on/off, 2 mode, 3 TCM start"),
+        Field("spare", "x"),
+        Field("met", "d", unit="s", doc="MET at which the command is due"),
+        Field("arg", "f", 3, 1.0, "", "arguments of the opcode"),
+    )
+
+
 # --- harness control ------------------------------------------------------------------
 
 @dataclass(frozen=True, slots=True)
@@ -209,6 +274,18 @@ class Sync(Message):
     NAME = "SYNC"
     CAN_ID = 0x7F0
     LAYOUT = (Field("second", "I", doc="the major frame (integer MET second) that just ended"),)
+
+
+@dataclass(frozen=True, slots=True)
+class Cycle(Message):
+    """End of a 50 Hz control cycle (closed loop): the FSW runs its control task on what the cycle
+    brought and answers THRUSTER_CMD (if any) then WHEEL_CMD for the same cycle."""
+    second: int
+    cycle: int
+    NAME = "CYCLE"
+    CAN_ID = 0x7F4
+    LAYOUT = (Field("second", "I", doc="major frame"),
+              Field("cycle", "B", doc="control cycle 0-49: pulls 2 cycle + 1 and 2 cycle + 2 of the frame"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -340,8 +417,73 @@ class FswAttitudeCov(Message):
     )
 
 
-DOWNLINK = (ImuPull, TrackerMessage, Sync, Stop)
-UPLINK = (Ack, Hello, FswSample, FswSecond, FswAttitude, FswAttitudeCov)
+@dataclass(frozen=True, slots=True)
+class WheelCommand(Message):
+    """The control task's answer to CYCLE: motor torques held over the next control cycle."""
+    second: int
+    cycle: int
+    mode: int
+    torque: tuple[float, float, float, float]
+
+    NAME = "WHEEL_CMD"
+    CAN_ID = 0x300
+    LAYOUT = (
+        Field("second", "I", doc="major frame of the CYCLE answered"),
+        Field("cycle", "B", doc="control cycle answered"),
+        Field("mode", "B", doc="MODE_* the command was computed in"),
+        Field("torque", "f", 4, 1.0, "N m", "motor torque of wheels 1-4 over the next cycle"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ThrusterCommand(Message):
+    """Thruster on-times for the next control cycle, sent before that cycle's WHEEL_CMD."""
+    second: int
+    cycle: int
+    on_time: tuple[float, float, float, float]
+
+    NAME = "THRUSTER_CMD"
+    CAN_ID = 0x301
+    LAYOUT = (
+        Field("second", "I", doc="major frame of the CYCLE answered"),
+        Field("cycle", "B", doc="control cycle answered"),
+        Field("spare", "x"),
+        Field("on_time", "f", 4, 1.0, "s", "on-time of thrusters 1-4 from the next cycle's start (0.02: full cycle)"),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FswControl(Message):
+    """One per major frame from the control task (closed loop): what it believed and commanded."""
+    second: int
+    mode: int
+    flags: int
+    rate: tuple[float, float, float]
+    sun: tuple[float, float, float]
+    dv: float
+    cutoff_met: float
+
+    NAME = "FSW_CONTROL"
+    CAN_ID = 0x230
+    LAYOUT = (
+        Field("second", "I", doc="major frame"),
+        Field("mode", "B", doc="MODE_* at the end of the second"),
+        Field("flags", "B", doc="CONTROL_* bits: bias estimation on, burn active, burn cut off, Sun valid"),
+        Field("rate", "f", 3, 1.0, "rad/s", "mean over the second of the rate the controller held: 50 Hz rate - bias estimate"),
+        Field("sun", "f", 3, 1.0, "", "the last valid body Sun vector from the Sun sensor (NaN if none)"),
+        Field("dv", "f", 1, 1.0, "m/s", "accelerometer dV integrated along the thrust axis since the burn started"),
+        Field("cutoff_met", "d", unit="s", doc="MET of the cycle whose end the burn was cut off at (NaN if none)"),
+    )
+
+
+# FSW_CONTROL.flags
+CONTROL_BIAS_ESTIMATION = 0x01
+CONTROL_BURNING = 0x02
+CONTROL_CUT_OFF = 0x04
+CONTROL_SUN_VALID = 0x08
+
+DOWNLINK = (ImuPull, TrackerMessage, SunSensorMessage, WheelTach, GroundCommand, Sync, Cycle, Stop)
+UPLINK = (Ack, Hello, FswSample, FswSecond, FswAttitude, FswAttitudeCov, FswControl, WheelCommand, ThrusterCommand)
 ALL_MESSAGES = DOWNLINK + UPLINK
 
 

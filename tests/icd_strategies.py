@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 
 from icd.messages import ALL_MESSAGES, Message
 
-_INTS = {"B": (0, 0xFF), "H": (0, 0xFFFF), "I": (0, 0xFFFF_FFFF), "i": (-(1 << 31), (1 << 31) - 1)}
+_INTS = {"B": (0, 0xFF), "H": (0, 0xFFFF), "h": (-(1 << 15), (1 << 15) - 1), "I": (0, 0xFFFF_FFFF),
+         "i": (-(1 << 31), (1 << 31) - 1)}
 
 
 def _scalar(code: str) -> st.SearchStrategy:

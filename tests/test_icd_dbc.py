@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from icd.dbc import DBC_PATH, dbc_text
 from icd.framing import make_framing
 from icd.messages import (ACCEL_LSB_M_S, ALL_MESSAGES, GYRO_LSB_RAD, QUATERNION_LSB, FswAttitude, FswSample, FswSecond,
-                          Hello, ImuMessage, ImuPull, TrackerMessage)
+                          Hello, ImuMessage, ImuPull, SUN_ANGLE_LSB_RAD, SunSensorMessage, TrackerMessage)
 from icd_strategies import message_of
 
 
@@ -28,7 +28,9 @@ def test_frames_are_canfd_with_padded_lengths(db):
     expected = {"IMU_PULL": (0x100, 48), "AST1": (0x110, 48), "AST2": (0x111, 48), "SYNC": (0x7F0, 6),
                 "STOP": (0x7F3, 6), "ACK": (0x7F1, 6), "HELLO": (0x7F2, 32), "FSW_SAMPLE": (0x200, 32),
                 "FSW_SECOND": (0x210, 48),
-                "FSW_ATTITUDE": (0x220, 64), "FSW_ATT_COV": (0x221, 64)}
+                "FSW_ATTITUDE": (0x220, 64), "FSW_ATT_COV": (0x221, 64),
+                "SUN_SENSOR": (0x120, 8), "WHEEL_TACH": (0x130, 32), "GROUND_CMD": (0x150, 32), "CYCLE": (0x7F4, 7),
+                "FSW_CONTROL": (0x230, 48), "WHEEL_CMD": (0x300, 24), "THRUSTER_CMD": (0x301, 24)}
     assert {m.name: (m.frame_id, m.length) for m in db.messages} == expected
     assert all(m.is_fd for m in db.messages)
 
@@ -46,6 +48,9 @@ def _physical(msg) -> dict[str, float]:
         out = {"seq": msg.seq, "status": msg.status, "tag_met": msg.tag_met}
         out.update({f"q_{i}": q * QUATERNION_LSB for i, q in enumerate(msg.q)})
         return out | {f"cov_{i}": c for i, c in enumerate(msg.cov)}
+    if isinstance(msg, SunSensorMessage):
+        return {"seq": msg.seq, "status": msg.status, "alpha": msg.alpha * SUN_ANGLE_LSB_RAD,
+                "beta": msg.beta * SUN_ANGLE_LSB_RAD}
     if isinstance(msg, Hello):
         return {f"name_{i}": b for i, b in enumerate(msg.name)}
     if isinstance(msg, FswAttitude):

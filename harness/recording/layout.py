@@ -11,8 +11,8 @@ import numpy as np
 
 from harness.recording.blocks import BlockLayout
 from icd.bulk import message_dtype
-from icd.messages import (Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello, ImuPull, Stop, Sync,
-                          TrackerMessage)
+from icd.messages import (Ack, FswAttitude, FswAttitudeCov, FswControl, FswSample, FswSecond, GroundCommand, Hello,
+                          ImuPull, Stop, SunSensorMessage, Sync, ThrusterCommand, TrackerMessage, WheelCommand, WheelTach)
 
 FRAME_DOCS = {"can_id": "CAN arbitration id; -1 on serial", "length": "frame bytes",
               "met": "MET when the frame crossed the bus", "imu_clock": "IMU clock then (unwrapped)",
@@ -59,6 +59,20 @@ TRUTH_ATTITUDE = BlockLayout(
     np.dtype([("met", "<f8"), ("q", "<f8", (4,)), ("rate", "<f8", (3,))]),
     units={"met": "s", "rate": "rad/s"}, docs={"q": "true q_BI, x y z w (w >= 0)", "rate": "true body rate"},
     doc="attitude truth at 10 Hz")
+TRUTH_CONTROL = BlockLayout(
+    "hil.truth.Control",
+    np.dtype([("met", "<f8"), ("q", "<f8", (4,)), ("rate", "<f8", (3,)), ("wheel_speed", "<f8", (4,)),
+              ("wheel_torque", "<f8", (4,)), ("wheel_momentum", "<f8", (3,)), ("sun_error", "<f8"),
+              ("dv", "<f8", (3,)), ("valves", "u1")]),
+    units={"met": "s", "rate": "rad/s", "wheel_speed": "rad/s", "wheel_torque": "N m", "wheel_momentum": "N m s",
+           "sun_error": "deg", "dv": "m/s"},
+    docs={"met": "end of the 50 Hz control cycle", "q": "true q_BI, x y z w (w >= 0)", "rate": "true body rate",
+          "wheel_speed": "true wheel speeds relative to the body", "wheel_torque": "motor torques applied (saturated)",
+          "wheel_momentum": "sum of the wheels' spin momenta, body axes",
+          "sun_error": "angle between the Sun sensor boresight and the Sun",
+          "dv": "CoM velocity change from thrust since the start, inertial axes",
+          "valves": "bit i: thruster i+1's valve open at the cycle's end"},
+    doc="closed loop: the dynamics' truth at the end of each 50 Hz control cycle")
 PACING = BlockLayout(
     "hil.run.Pacing", np.dtype([("met", "<f8"), ("wall_lag", "<f8"), ("fsw_latency", "<f8")]),
     units={"met": "s", "wall_lag": "s", "fsw_latency": "s"},
@@ -71,9 +85,13 @@ BLOCK_TOPICS = {
     "/bus/ast2": message_block(TrackerMessage), "/fsw/sample": message_block(FswSample),
     "/truth/pull": TRUTH_PULLS, "/truth/imu_message": TRUTH_MESSAGES, "/truth/tracker": TRUTH_TRACKERS,
     "/truth/attitude": TRUTH_ATTITUDE, "/run/pacing": PACING,
+    "/truth/control": TRUTH_CONTROL, "/bus/sun_sensor": message_block(SunSensorMessage),
+    "/bus/wheel_tach": message_block(WheelTach), "/fsw/wheel_cmd": message_block(WheelCommand),
+    "/fsw/thruster_cmd": message_block(ThrusterCommand),
 }
 MESSAGE_TOPICS = {Sync: "/harness/sync", Stop: "/harness/stop", Hello: "/fsw/hello", Ack: "/fsw/ack",
-                  FswSecond: "/fsw/second", FswAttitude: "/fsw/attitude", FswAttitudeCov: "/fsw/attitude_cov"}
+                  FswSecond: "/fsw/second", FswAttitude: "/fsw/attitude", FswAttitudeCov: "/fsw/attitude_cov",
+                  FswControl: "/fsw/control", GroundCommand: "/harness/ground_cmd"}
 TYPE_OF_TOPIC = {topic: cls for cls, topic in MESSAGE_TOPICS.items()}
 TRUTH_SECOND = "/truth/second"
 EVENTS = "/run/events"

@@ -9,7 +9,7 @@ import numpy as np
 from harness.scenario import SecondTruth
 from harness.recording.layout import PACING
 from icd.bulk import empty
-from icd.messages import FswSample, ImuPull, Message
+from icd.messages import FswSample, ImuPull, Message, SunSensorMessage, ThrusterCommand, WheelCommand, WheelTach
 
 FAULTS = ("", "corrupt", "drop", "duplicate", "garbage")   # Frames.fault codes: index in this tuple
 
@@ -57,6 +57,11 @@ class SecondRecord:
     pulls: np.ndarray = field(default_factory=lambda: empty(ImuPull, 0))       # IMU_PULL records sent
     trackers: dict[str, np.ndarray] = field(default_factory=dict)              # "ast1"/"ast2" -> records sent
     samples: np.ndarray = field(default_factory=lambda: empty(FswSample, 0))   # FSW_SAMPLE records received
+    # closed loop: the Sun sensor and tachometer readings sent, the FSW's commands received (one per cycle)
+    sun: np.ndarray = field(default_factory=lambda: empty(SunSensorMessage, 0))
+    tach: np.ndarray = field(default_factory=lambda: empty(WheelTach, 0))
+    wheel_cmds: np.ndarray = field(default_factory=lambda: empty(WheelCommand, 0))
+    thruster_cmds: np.ndarray = field(default_factory=lambda: empty(ThrusterCommand, 0))
     messages: list[tuple[str, float, Message]] = field(default_factory=list)   # (topic, MET, message): the rest
     pacing: np.ndarray = field(default_factory=lambda: np.zeros(0, PACING.dtype))  # wall lag / FSW latency rows
 

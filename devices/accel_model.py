@@ -2,6 +2,9 @@
 
 dV_i(t) = ((1 + sf_i) a_i.f + bias_i)(t - t_first) + velocity random walk (white acceleration
 noise); counter = floor(counter_start + dV / LSB) mod 65536 of the exact accumulated dV.
+f is the profile's constant specific force, or, in the closed loop, the truth's: a motion with
+dv_imu(t) (the integral of the specific force at the IMU, body axes) gives
+(1 + sf_i) a_i.(dv_imu(t) - dv_imu(t_first)) in place of the force term.
 """
 from __future__ import annotations
 
@@ -14,7 +17,11 @@ UG = 1e-6 * G0   # micro-g -> m/s^2
 
 
 class AccelModel:
-    def __init__(self, section, rng: np.random.Generator) -> None:
+    def __init__(self, section, rng: np.random.Generator, truth=None) -> None:
+        self.truth = truth if hasattr(truth, "dv_imu") else None
+        self.scale = 1.0 + np.asarray(section.scale_factor_ppm, float) * 1e-6
+        self.bias = np.asarray(section.bias_ug, float) * UG
+        self._dv_first: np.ndarray | None = None
         force = ACCEL_AXES @ np.asarray(section.specific_force_m_s2, float)
         self.sensed = (1.0 + np.asarray(section.scale_factor_ppm, float) * 1e-6) * force \
             + np.asarray(section.bias_ug, float) * UG                       # m/s^2 per axis
@@ -33,5 +40,11 @@ class AccelModel:
         dt = np.diff(np.concatenate([[self._t_prev], t]))[:, None]
         walk = self._walk + np.cumsum(self.noise * np.sqrt(dt) * self.rng.standard_normal((len(t), 4)), axis=0)
         self._walk, self._t_prev = walk[-1], float(t[-1])
-        dv = self.sensed * (t - self._t_first)[:, None] + walk
+        if self.truth is None:
+            dv = self.sensed * (t - self._t_first)[:, None] + walk
+        else:
+            body = self.truth.dv_imu(t)
+            if self._dv_first is None:
+                self._dv_first = body[0].copy()
+            dv = self.scale * ((body - self._dv_first) @ ACCEL_AXES.T) + self.bias * (t - self._t_first)[:, None] + walk
         return np.mod(np.floor(self.counter_start + dv / ACCEL_LSB_M_S), 65536).astype(np.uint16)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from icd.bulk import from_record
+from icd.bulk import from_record, message_dtype
 from icd.messages import (ACCEL_VALID_BITS, GYRO_VALID_BITS, IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S,
                           MODE_BIT_OK, MODE_PPSM_B, TIME_TAG_MODULUS, ImuMessage)
 
@@ -62,7 +62,7 @@ class Ssiru:
         self.section = profile.imu_clock
         self.clock = imu_clock_from_profile(profile.imu_clock, start)
         self.gyros = GyroModel(profile.gyros, motion, [np.random.default_rng(s) for s in gyro_ss], start)
-        self.accels = AccelModel(profile.accels, np.random.default_rng(accel_ss))
+        self.accels = AccelModel(profile.accels, np.random.default_rng(accel_ss), motion)
         self._put_rng = np.random.default_rng(put_ss)
         self._mode = (MODE_PPSM_B if profile.gyros.ppsm == "B" else 0)
         self.first_index = -PRE_ROLL_MESSAGES
@@ -84,17 +84,32 @@ class Ssiru:
 
     def messages(self, first: int, count: int) -> ImuBatch:
         """Messages first .. first + count - 1; batches must follow one another."""
+        batch = self.timing(first, count)
+        self.fill(batch, slice(None))
+        return batch
+
+    def timing(self, first: int, count: int) -> ImuBatch:
+        """Messages first .. first + count - 1 with their clock and put times only (values unset:
+        fill() sets them once the truth they sample exists, as in the closed loop)."""
         if first != self.next_index:
             raise ValueError(f"S-SIRU batches are sequential: expected message {self.next_index}, got {first}")
         index = np.arange(first, first + count, dtype=np.int64)
         sample = self.sample_met(index)
         put = sample + self._put_delay(count)
+        imu_count = self.section.initial_count + IMU_COUNTS_PER_MESSAGE * index
+        self.next_index = first + count
+        zeros4 = np.zeros((count, 4), np.uint16)
+        return ImuBatch(index, imu_count, sample, put, zeros4, zeros4.copy(), np.zeros(count, np.uint8),
+                        np.zeros(count, np.uint8), np.mod(index, 256).astype(np.uint8), np.full((count, 4), np.nan),
+                        np.zeros(count, message_dtype(ImuMessage)))
+
+    def fill(self, batch: ImuBatch, rows: slice) -> None:
+        """The gyro and accelerometer values of batch[rows] (in message order, after the rows before)."""
+        sample = batch.sample_met[rows]
         gyro = self.gyros.sample(sample)
         accel = self.accels.sample(sample)
         status, mode = self._status(gyro.valid)
-        imu_count = self.section.initial_count + IMU_COUNTS_PER_MESSAGE * index
-        seq = np.mod(index, 256).astype(np.uint8)
-        records = encode_imu(seq, status, mode, np.mod(imu_count, TIME_TAG_MODULUS), gyro.counts, accel)
-        self.next_index = first + count
-        return ImuBatch(index, imu_count, sample, put, gyro.counts, accel, status, mode, seq,
-                        gyro.bias_deg_h, records)
+        records = encode_imu(batch.seq[rows], status, mode, np.mod(batch.count[rows], TIME_TAG_MODULUS), gyro.counts,
+                             accel)
+        batch.gyro[rows], batch.accel[rows], batch.status[rows], batch.mode[rows] = gyro.counts, accel, status, mode
+        batch.bias_deg_h[rows], batch.records[rows] = gyro.bias_deg_h, records

@@ -66,6 +66,10 @@ class StarTracker:
     def epoch_met(self, j: np.ndarray) -> np.ndarray:
         return (self.start_met * RATE_HZ + np.asarray(j, float)) / RATE_HZ
 
+    def next_tag_met(self) -> float:
+        """The time tag of the next measurement not yet generated."""
+        return (self.start_met * RATE_HZ + self.next_epoch) / RATE_HZ + self.section.latency_s
+
     def until(self, tag_met: float) -> TrackerBatch:
         """All not yet generated measurements whose time tag is <= tag_met."""
         s = self.section

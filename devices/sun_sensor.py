@@ -14,6 +14,7 @@ Reads truth only: attitude and an inertial Sun direction, given by the caller.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,7 @@ class SunSensor:
     def __init__(self, params: SunSensorParams, rng: np.random.Generator) -> None:
         self.p, self.rng = params, rng
         self.mount = Rotation.from_quat(params.mounting_q)
+        self._head_rows = tuple(tuple(r) for r in self.mount.inv().as_matrix().tolist())
 
     def true_angles(self, q_bi: np.ndarray, sun_i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """alpha, beta (rad) and s_z of the Sun in head axes."""
@@ -50,6 +52,28 @@ class SunSensor:
         s = (Rotation.from_quat(q) * self.mount).inv().apply(sun)
         s = s / np.linalg.norm(s, axis=1, keepdims=True)
         return np.arctan2(s[:, 0], s[:, 2]), np.arctan2(s[:, 1], s[:, 2]), s[:, 2]
+
+    def measure_one(self, q_bi, sun_i) -> tuple[int, int, bool]:
+        """measure() of one attitude in plain floats (the closed loop reads the head every cycle):
+        the same draws and counts, (alpha count, beta count, valid)."""
+        x, y, z, w = (float(v) for v in q_bi)
+        sx, sy, sz = (float(v) for v in sun_i)
+        # body = R(q)^T sun, then head = R_BS^T body
+        tx, ty, tz = 2.0 * (y * sz - z * sy), 2.0 * (z * sx - x * sz), 2.0 * (x * sy - y * sx)
+        bx = sx - w * tx + (y * tz - z * ty)
+        by = sy - w * ty + (z * tx - x * tz)
+        bz = sz - w * tz + (x * ty - y * tx)
+        (r0, r1, r2) = self._head_rows
+        hx, hy, hz = (r[0] * bx + r[1] * by + r[2] * bz for r in (r0, r1, r2))
+        norm = math.sqrt(hx * hx + hy * hy + hz * hz)
+        hx, hy, hz = hx / norm, hy / norm, hz / norm
+        alpha, beta = math.atan2(hx, hz), math.atan2(hy, hz)
+        na, nb = (self.rng.standard_normal((1, 2)) * math.radians(self.p.noise_deg))[0].tolist()
+        fov, lsb = math.radians(self.p.fov_deg), math.radians(self.p.lsb_deg)
+        valid = hz > 0 and abs(alpha) <= fov and abs(beta) <= fov
+        if not valid:
+            return 0, 0, False
+        return int(np.round((alpha + na) / lsb)), int(np.round((beta + nb) / lsb)), True
 
     def measure(self, q_bi: np.ndarray, sun_i: np.ndarray) -> SunSample:
         """One sample per attitude row; sun_i is (3,) or one inertial direction per row."""

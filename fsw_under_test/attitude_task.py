@@ -61,6 +61,10 @@ class AttitudeTask:
         factor = float(params.get("build47_process_noise_factor", PROCESS_NOISE_FACTOR))
         return cls(Build47Estimator(EstimatorParams.from_flight_params(params), noise_factor=factor))
 
+    def set_bias_estimation(self, on: bool) -> None:
+        """The ground's bias-estimation command: off zeroes the estimate and holds it there."""
+        self.estimator.set_bias_estimation(on)
+
     def step(self, second: int, samples: ImuSamples, tracker_names: Sequence[str], trackers: np.ndarray) -> list[Message]:
         """Step the filter over the second; the two messages to publish."""
         out = self.estimator.step(second, samples, tracker_names, trackers)

@@ -20,6 +20,7 @@ import numpy as np
 from icd.messages import SAMPLE_NEW, SAMPLE_RATE_VALID, SAMPLE_REJECTED, SAMPLE_STALE, SAMPLE_TAG_VALID
 from fsw_under_test.attitude import ImuSamples
 from fsw_under_test.attitude_task import AttitudeTask
+from fsw_under_test.control import ControlTask
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations, pairwise, steps
 from fsw_under_test.runtime import STATUS_IMU_OK, FlightSoftware, SecondReport, fsw_params, main
 from fsw_under_test.samples import body_rates, sample_records
@@ -101,8 +102,10 @@ class Build47(FlightSoftware):
 
 
 def from_params(params: dict) -> Build47:
-    return Build47(dt_tolerance_s=float(params.get("dt_tolerance_s", DT_TOLERANCE_S)),
-                   attitude=AttitudeTask.build47(params))
+    fsw = Build47(dt_tolerance_s=float(params.get("dt_tolerance_s", DT_TOLERANCE_S)),
+                  attitude=AttitudeTask.build47(params))
+    fsw.control = ControlTask.for_build(build47=True, params=params)
+    return fsw
 
 
 if __name__ == "__main__":

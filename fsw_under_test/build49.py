@@ -26,6 +26,7 @@ import numpy as np
 
 from icd.messages import IMU_NOMINAL_LATENCY_S
 from fsw_under_test.attitude_task import AttitudeTask
+from fsw_under_test.control import ControlTask
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter, Observations
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
                                     SecondReport, fsw_params, main)
@@ -150,9 +151,11 @@ class Build49(FlightSoftware):
 
 
 def from_params(params: dict) -> Build49:
-    return Build49(min_clean_run_s=int(params.get("min_clean_run_s", MIN_CLEAN_RUN_S)),
-                   latency_s=float(params.get("imu_latency_s", IMU_NOMINAL_LATENCY_S)),
-                   attitude=AttitudeTask.build49(params))
+    fsw = Build49(min_clean_run_s=int(params.get("min_clean_run_s", MIN_CLEAN_RUN_S)),
+                  latency_s=float(params.get("imu_latency_s", IMU_NOMINAL_LATENCY_S)),
+                  attitude=AttitudeTask.build49(params))
+    fsw.control = ControlTask.for_build(build47=False, params=params)
+    return fsw
 
 
 if __name__ == "__main__":

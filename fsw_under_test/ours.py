@@ -17,6 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from fsw_under_test.attitude_task import AttitudeTask
+from fsw_under_test.control import ControlTask
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
 from fsw_under_test.imu import ImuUnwrapper, MessageCounter
 from fsw_under_test.runtime import (STATUS_ALIGNED, STATUS_CLOCK_MODEL, STATUS_IMU_OK, FlightSoftware,
@@ -66,4 +67,6 @@ def config_from_params(params: dict) -> FitConfig:
 
 if __name__ == "__main__":
     params = fsw_params()
-    main(Ours(config_from_params(params), AttitudeTask.build49(params)))
+    fsw = Ours(config_from_params(params), AttitudeTask.build49(params))
+    fsw.control = ControlTask.for_build(build47=False, params=params)
+    main(fsw)

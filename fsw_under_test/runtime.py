@@ -25,8 +25,9 @@ import numpy as np
 from fsw_under_test.link import LinkBook
 from icd.bulk import crc_fill, decode_records, encode_records
 from icd.framing import Received
-from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, FswSecond, Hello, ImuPull, Message,
-                          Stop, Sync, TrackerMessage)
+from icd.messages import (CMD_BIAS_ESTIMATION, READY_SECOND, TRACKER_CAN_IDS, Ack, Cycle, FswAttitude, FswSample,
+                          FswSecond, GroundCommand, Hello, ImuPull, Message, Stop, SunSensorMessage, Sync,
+                          TrackerMessage, WheelTach)
 from icd.transport import Endpoint, open_endpoint_from_env
 
 SILENCE_LIMIT_S = 30.0
@@ -55,6 +56,15 @@ class SecondReport:
 
 class FlightSoftware(ABC):
     name: str = "fsw"
+    control = None          # the 50 Hz control task (fsw_under_test.control.ControlTask) in closed-loop runs
+    attitude = None         # the 1 Hz attitude task (fsw_under_test.attitude_task.AttitudeTask), if any
+
+    def on_command(self, command: GroundCommand) -> None:
+        """A ground command: to the control task, and bias estimation on/off to the attitude filter."""
+        if self.control is not None:
+            self.control.command(command)
+        if command.opcode == CMD_BIAS_ESTIMATION and self.attitude is not None:
+            self.attitude.set_bias_estimation(bool(command.arg[0]))
 
     @abstractmethod
     def on_second(self, second: int, pulls: np.ndarray, trackers: np.ndarray,
@@ -84,6 +94,9 @@ class Runtime:
         self._tracker_ids: list[int] = []
         self._up_ids: list[int] = []             # uplink queued until the delivery is handled
         self._up: list[bytes] = []
+        self._cycle_from = 0                     # first pull of the control cycle in progress
+        self._sun: SunSensorMessage | None = None
+        self._tach: WheelTach | None = None
 
     def start(self) -> None:
         self.endpoint.send_many([Hello.CAN_ID, Ack.CAN_ID],
@@ -113,16 +126,41 @@ class Runtime:
             elif can_id in TRACKER_IDS:
                 trackers.append(data)
                 tracker_ids.append(can_id)
+            elif can_id == Cycle.CAN_ID:
+                self._cycle(Cycle.decode(data))
             elif can_id == Sync.CAN_ID:
                 self._second(Sync.decode(data).second)
                 pulls, trackers, tracker_ids = self._pulls, self._trackers, self._tracker_ids
+            elif can_id == SunSensorMessage.CAN_ID:
+                self._sun = SunSensorMessage.decode(data)
+            elif can_id == WheelTach.CAN_ID:
+                self._tach = WheelTach.decode(data)
+            elif can_id == GroundCommand.CAN_ID:
+                self.fsw.on_command(GroundCommand.decode(data))
             elif can_id == Stop.CAN_ID:
                 self._queue([Ack.CAN_ID], [Ack(Stop.decode(data).second).encode()])
                 return True
         return False
 
+    def _cycle(self, cycle: Cycle) -> None:
+        """The control task on the cycle's pulls, Sun sensor and tachometers (an FSW without one answers nothing)."""
+        control, pulls = self.fsw.control, self._pulls[self._cycle_from:]
+        self._cycle_from = len(self._pulls)
+        if control is not None:
+            out = control.cycle(cycle.second, cycle.cycle, pulls, self._sun, self._tach)
+            self._queue([m.CAN_ID for m in out], [m.encode() for m in out])
+        self._sun = self._tach = None
+
     def _second(self, second: int) -> None:
-        self._publish(second, self.fsw.on_second(second, *self._inputs()))
+        report = self.fsw.on_second(second, *self._inputs())
+        self._cycle_from = 0
+        control = self.fsw.control
+        if control is not None:
+            for m in report.extra:
+                if isinstance(m, FswAttitude):
+                    control.attitude(m)
+            report.extra.append(control.second(second))
+        self._publish(second, report)
 
     def _inputs(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """The collected frame's pulls, tracker messages and tracker names, bookkept."""

@@ -28,14 +28,16 @@ from harness.recording.layout import MESSAGE_TOPICS, PACING
 from harness.scenario import MajorFrame
 from icd.bulk import decode_records
 from icd.framing import SERIAL_DELIMITER
-from icd.messages import (READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, Hello, ImuPull, Stop, Sync,
-                          message_types_by_id)
+from icd.messages import (CONTROL_HZ, READY_SECOND, TRACKER_CAN_IDS, Ack, FswSample, Hello, ImuPull, Stop, Sync,
+                          ThrusterCommand, WheelCommand, message_types_by_id)
 
 POLL_S = 0.05            # longest single wait, so a dead FSW is noticed quickly
 UPLINK_LIMIT_BYTES = 1 << 18   # per major frame: ~60x a normal second's uplink; more is a babbling FSW
 SERIAL_PARTIAL_LIMIT = 1 << 12  # serial bytes without a delimiter kept as one chunk before cutting
 TRACKER_BY_ID = {can_id: name for name, can_id in TRACKER_CAN_IDS.items()}
 TYPES = message_types_by_id()
+BULK_UP = (FswSample.CAN_ID, WheelCommand.CAN_ID, ThrusterCommand.CAN_ID)   # collected as records, not one by one
+COMMAND_MARGIN_S = 0.002       # realtime: a command must arrive this long before the next cycle's first pull
 
 
 class Broken(Exception):
@@ -89,6 +91,8 @@ class _Open:
     down: _FrameLog = field(default_factory=_FrameLog)
     up: _FrameLog = field(default_factory=_FrameLog)
     samples: list[bytes] = field(default_factory=list)
+    wheel_cmds: list[bytes] = field(default_factory=list)
+    thruster_cmds: list[bytes] = field(default_factory=list)
     pacing: list[tuple[float, float, float]] = field(default_factory=list)
     up_bytes: int = 0
 
@@ -118,6 +122,9 @@ class LinkSession:
         self._memory_sampled = 0.0
         self._framing = link.endpoint.framing
         self._decoder = link.endpoint.decoder
+        self.wheel_cmd: WheelCommand | None = None         # closed loop: the latest commands heard
+        self.thruster_cmd: ThrusterCommand | None = None
+        self.late_commands = 0                             # realtime: cycles flown on a held command
 
     # --- phases -----------------------------------------------------------------------
     def handshake(self) -> None:
@@ -152,6 +159,56 @@ class LinkSession:
             self.fsw.sample_resources()
             self._memory_sampled = now
 
+    def closed_second(self, loop, second: int) -> None:
+        """One major frame of a closed-loop run (harness.closed_loop): per control cycle its downlink,
+        CYCLE last, then the FSW's WHEEL_CMD for it before the dynamics go on (lockstep; in
+        realtime the command must come before the next cycle's first pull, else the last is held)."""
+        if self.open:
+            self._wait_for(lambda: not self.open, self.ack_timeout_s, f"ACK({second - 1})")
+        loop.begin(second)
+        self.open.append(_Open(SecondRecord(second), float(second + 1)))
+        self._take_orphans()
+        for j in range(CONTROL_HZ):
+            cycle = loop.cycle(j)
+            for met, cmd in cycle.commands:
+                self.open[-1].record.messages.append((MESSAGE_TOPICS[type(cmd)], met, cmd))
+            if self.realtime:
+                self._paced_messages(cycle.ids, cycle.messages, cycle.mets, cycle.data_messages)
+            else:
+                self._send(cycle.ids, cycle.messages, cycle.mets, faulty=cycle.data_messages)
+            self._await_command(second, j, cycle.mets[-1])
+            wheel, thrust = self.wheel_cmd, self.thruster_cmd
+            fresh = lambda m: m is not None and (m.second, m.cycle) == (second, j)   # noqa: E731
+            if wheel is not None:
+                loop.apply(wheel.torque, thrust.on_time if fresh(thrust) else ())
+        frame = loop.end()
+        r = self.open[-1].record
+        r.truth, r.pulls, r.trackers, r.sun, r.tach = (frame.truth, frame.pulls, _trackers_by_name(frame),
+                                                       frame.sun, frame.tach)
+        self._send_control(Sync(second), frame.sync_met)
+        self.open[-1].sync_wall = time.perf_counter()
+
+    def _await_command(self, second: int, cycle: int, met: float) -> None:
+        got = lambda: self.wheel_cmd is not None and (self.wheel_cmd.second, self.wheel_cmd.cycle) >= (second, cycle)  # noqa: E731
+        if not self.realtime:
+            self._wait_for(got, self.ack_timeout_s, f"WHEEL_CMD({second}, cycle {cycle})")
+            return
+        deadline = self._wall0 + (met + 0.5 / CONTROL_HZ - COMMAND_MARGIN_S - self._met0)
+        while not got() and (left := deadline - time.perf_counter()) > 0:
+            self._pump(min(left, POLL_S))
+        self.late_commands += not got()
+
+    def _paced_messages(self, ids, messages, mets, faulty: int) -> None:
+        if self._wall0 is None:
+            self._wall0, self._met0 = time.perf_counter(), float(mets[0])
+        for k, (can_id, message, met) in enumerate(zip(ids, messages, mets)):
+            target = self._wall0 + (met - self._met0)
+            self._pump_until(target)
+            lag = time.perf_counter() - target
+            self._send([can_id], [message], [met], faulty=int(k < faulty))
+            if can_id == ImuPull.CAN_ID:
+                self.open[-1].pacing.append((met, lag, math.nan))
+
     def stop(self, last_second: int) -> None:
         """STOP(last) once every frame is acknowledged; its ACK closes the run's last record."""
         self._wait_for(lambda: not self.open, self.ack_timeout_s, "the last ACKs")
@@ -184,15 +241,7 @@ class LinkSession:
     def _paced(self, frame: MajorFrame) -> None:
         """Realtime: each message at its MET on the wall clock; the lag of each pull is recorded."""
         ids, messages, mets = frame.downlink()
-        if self._wall0 is None:
-            self._wall0, self._met0 = time.perf_counter(), float(frame.pull_met[0])
-        for can_id, message, met in zip(ids, messages, mets):
-            target = self._wall0 + (met - self._met0)
-            self._pump_until(target)
-            lag = time.perf_counter() - target
-            self._send([can_id], [message], [met], faulty=1)
-            if can_id == ImuPull.CAN_ID:
-                self.open[-1].pacing.append((met, lag, math.nan))
+        self._paced_messages(ids, messages, mets, len(ids))
 
     def _send_control(self, message, met: float) -> None:
         self._send([message.CAN_ID], [message.encode()], [met], faulty=0)
@@ -265,15 +314,26 @@ class LinkSession:
             ids = [-1] * len(datas)
         got = self._decoder.feed_batch(ids, datas)
         frame_at = message_at = 0
-        for i in np.flatnonzero(got.can_id != FswSample.CAN_ID).tolist():
+        self._note_commands(got)
+        for i in np.flatnonzero(~np.isin(got.can_id, BULK_UP)).tolist():
             k = int(got.frame[i])
-            target = self._take(ids, datas, got.messages, frame_at, k + 1, message_at, i, wall)
+            target = self._take(ids, datas, got, frame_at, k + 1, message_at, i, wall)
             frame_at, message_at = k + 1, i + 1
             self._on_message(target, int(got.can_id[i]), got.messages[i])
-        self._take(ids, datas, got.messages, frame_at, len(datas), message_at, len(got), wall)
+        self._take(ids, datas, got, frame_at, len(datas), message_at, len(got), wall)
 
-    def _take(self, ids, datas, messages, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
-        """Frames f0:f1 and messages m0:m1 (FSW_SAMPLEs only) go to the receiving frame (returned)."""
+    def _note_commands(self, got) -> None:
+        """The latest WHEEL_CMD (and THRUSTER_CMD) heard: what the closed loop waits for."""
+        wheel = np.flatnonzero(got.can_id == WheelCommand.CAN_ID)
+        if len(wheel):
+            self.wheel_cmd = WheelCommand.decode(got.messages[int(wheel[-1])])
+            thrust = np.flatnonzero(got.can_id == ThrusterCommand.CAN_ID)
+            if len(thrust) and thrust[-1] < wheel[-1]:
+                self.thruster_cmd = ThrusterCommand.decode(got.messages[int(thrust[-1])])
+
+    def _take(self, ids, datas, got, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
+        """Frames f0:f1 and messages m0:m1 (bulk ones only: FSW_SAMPLE, WHEEL_CMD, THRUSTER_CMD) go to
+        the receiving frame (returned)."""
         target = self.open[0] if self.open else self._orphans
         if f1 > f0:
             target.up_bytes += sum(map(len, datas[f0:f1]))
@@ -281,7 +341,13 @@ class LinkSession:
                 raise self._babbling(target)
             target.up.add(ids[f0:f1], datas[f0:f1], self._uplink_met(), wall)
         if m1 > m0:
-            target.samples += messages[m0:m1]
+            kinds = got.can_id[m0:m1]
+            if (kinds == FswSample.CAN_ID).all():
+                target.samples += got.messages[m0:m1]
+            else:
+                for kind, data in zip(kinds.tolist(), got.messages[m0:m1]):
+                    (target.samples if kind == FswSample.CAN_ID else
+                     target.wheel_cmds if kind == WheelCommand.CAN_ID else target.thruster_cmds).append(data)
         return target
 
     def _on_message(self, target: _Open, can_id: int, data: bytes) -> None:
@@ -311,6 +377,9 @@ class LinkSession:
         r = done.record
         r.down, r.up = done.down.frames(self.tau), done.up.frames(self.tau)
         r.samples = decode_records(FswSample, done.samples)
+        if done.wheel_cmds or done.thruster_cmds:
+            r.wheel_cmds = decode_records(WheelCommand, done.wheel_cmds)
+            r.thruster_cmds = decode_records(ThrusterCommand, done.thruster_cmds)
         if done.pacing:
             r.pacing = np.array(done.pacing, PACING.dtype)
         self.recorder.write(r)
@@ -321,6 +390,8 @@ class LinkSession:
         if self._orphans.up.data or self._orphans.record.messages:
             self.open[-1].up.extend(self._orphans.up)
             self.open[-1].samples[:0] = self._orphans.samples
+            self.open[-1].wheel_cmds[:0] = self._orphans.wheel_cmds
+            self.open[-1].thruster_cmds[:0] = self._orphans.thruster_cmds
             self.open[-1].record.messages[:0] = self._orphans.record.messages
             self._orphans = _Open(SecondRecord(self._orphans.record.second), self.met)
 

@@ -8,6 +8,7 @@ recorder is closed whatever happens (FSW crash, dead link, Ctrl-C, SIGTERM).
 from __future__ import annotations
 
 import gc
+import math
 import signal
 import threading
 import time
@@ -17,6 +18,7 @@ from typing import Iterator, Protocol
 
 from tqdm import tqdm
 
+from harness.closed_loop import ClosedLoopScenario
 from harness.analysis import RunAnalysis, analyse_recording, scoring_setup
 from harness.fsw_process import FswProcess, fsw_command, fsw_environment
 from harness.link_session import Broken, LinkSession
@@ -101,17 +103,23 @@ def _window(options: RunOptions, link: HarnessLink) -> int:
     return max(1, min(SERIAL_WINDOW, capacity // (2 * per_second)))
 
 
-def _drive(session: LinkSession, scenario: Scenario, duration: float, progress: bool) -> None:
+def _drive(session: LinkSession, scenario, duration: float, progress: bool) -> None:
     session.handshake()
     gc.collect()
     gc.freeze()     # what setup built lives to the end: no full collection re-scans it (~80 ms each)
     bar = tqdm(total=int(round(duration)), unit="s", desc="MET", disable=None if progress else True, leave=False)
     last = None
     try:
-        for frame in scenario.major_frames(duration):
-            session.second(frame)
-            last = frame.second
-            bar.update(1)
+        if isinstance(scenario, ClosedLoopScenario):
+            for second in range(scenario.start, scenario.start + max(0, math.ceil(duration - 1e-9))):
+                session.closed_second(scenario, second)
+                last = second
+                bar.update(1)
+        else:
+            for frame in scenario.major_frames(duration):
+                session.second(frame)
+                last = frame.second
+                bar.update(1)
     finally:
         bar.close()
     if last is not None:
@@ -123,7 +131,10 @@ def run(profile: Profile, options: RunOptions, source: FrameSource | None = None
     out.mkdir(parents=True, exist_ok=True)
     seed = profile.run.seed if options.seed is None else options.seed
     duration = profile.run.duration_s if options.duration is None else options.duration
-    scenario = Scenario(profile, seed) if source is None else source
+    if source is not None:
+        scenario = source
+    else:
+        scenario = Scenario(profile, seed) if profile.closed_loop is None else ClosedLoopScenario(profile, seed)
     link = open_link(options)              # before the FSW: nothing it sends is missed
     try:
         argv = fsw_command(options.fsw, link.fsw_serial_url)
@@ -160,11 +171,18 @@ def run(profile: Profile, options: RunOptions, source: FrameSource | None = None
 def _start_fsw(argv: list[str], link: HarnessLink, profile: Profile, out: Path,
                recorder: RunRecorder) -> FswProcess:
     try:
-        return FswProcess.start(argv, fsw_environment(link.fsw_env, profile.fsw_params), out / "fsw.stderr.log")
+        return FswProcess.start(argv, fsw_environment(link.fsw_env, flight_parameters(profile)), out / "fsw.stderr.log")
     except OSError as err:            # no such program, not executable
         recorder.event("fsw_crash", float(profile.run.start_met), exit_code=None,
                        start_error=f"{argv[0]}: {err.strerror}")
         raise Broken("fsw_crash", f"FSW could not start: {argv[0]}: {err.strerror}") from None
+
+
+def flight_parameters(profile: Profile) -> dict:
+    """The profile's [fsw_params]; a closed loop adds its EA spin command unless they set it."""
+    if profile.closed_loop is None:
+        return dict(profile.fsw_params)
+    return {"ctrl_ea_spin_deg_s": profile.closed_loop.ea_spin_deg_s, **profile.fsw_params}
 
 
 def _finish(session: LinkSession, recorder: RunRecorder, link: HarnessLink, broken: str) -> str:

@@ -71,6 +71,8 @@ class MajorFrame:
     tracker_ids: np.ndarray     # (n,) CAN id of each (icd.messages.TRACKER_CAN_IDS)
     tracker_after: np.ndarray   # (n,) index of the pull each follows on the bus
     truth: SecondTruth
+    sun: np.ndarray | None = None    # closed loop: the SUN_SENSOR and WHEEL_TACH records sent, one per cycle
+    tach: np.ndarray | None = None
 
     @property
     def sync_met(self) -> float:
@@ -131,8 +133,8 @@ class Scenario:
             yield from _frames(run, a, min(self.chunk_s, self.start + seconds - a))
 
 
-def _frames(run: ChunkGenerator, first_second: int, seconds: int) -> Iterator[MajorFrame]:
-    c = run.chunk(first_second, seconds)
+def _frames(run: ChunkGenerator, first_second: int, seconds: int, read=None, trackers=None) -> Iterator[MajorFrame]:
+    c = run.chunk(first_second, seconds, read, trackers)
     pulls = empty(ImuPull, len(c.pull_seq))
     pulls["pull_seq"], pulls["met"], pulls["imu"] = c.pull_seq, c.pull_met_read, c.imu_read
     crc_fill(pulls)

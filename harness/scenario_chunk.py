@@ -83,6 +83,12 @@ class _Buffer:
         self._join()
 
 
+def _no_trackers() -> dict[str, np.ndarray]:
+    return {"tracker_records": np.zeros(0, message_dtype(TrackerMessage)), "tracker_kind": np.zeros(0, np.int64),
+            "tracker_after": np.zeros(0, np.int64), "tracker_epoch": np.zeros(0), "tracker_q_true": np.zeros((0, 4)),
+            "tracker_valid": np.zeros(0, bool)}
+
+
 @lru_cache(maxsize=64)
 def _body_solver(axes_bytes: bytes, mask_key: int) -> np.ndarray | None:
     """Least-squares map (3, 4) from gyro biases to the body bias for one set of working gyros."""
@@ -98,10 +104,14 @@ def _body_solver(axes_bytes: bytes, mask_key: int) -> np.ndarray | None:
 class ChunkGenerator:
     """Device state of one pass through the scenario."""
 
-    def __init__(self, profile: Profile, seed: int) -> None:
+    def __init__(self, profile: Profile, seed: int, motion=None) -> None:
+        """motion: the truth the devices read (default the profile's scripted Motion). With another
+        one (the closed loop's dynamics) the S-SIRU's values are left for fill_values() to set,
+        once the truth they sample has been integrated."""
         imu_ss, bus_ss, *trk_ss = np.random.SeedSequence(seed).spawn(2 + len(TRACKER_NAMES))
         self.start = int(profile.run.start_met)
-        self.motion = Motion.from_profile(profile.motion, self.start)
+        self.lazy = motion is not None
+        self.motion = Motion.from_profile(profile.motion, self.start) if motion is None else motion
         self.imu = Ssiru(profile, self.motion, imu_ss)
         self.bus = BusController(profile.bus, np.random.default_rng(bus_ss))
         sections = {"ast1": profile.trackers.ast1, "ast2": profile.trackers.ast2}
@@ -114,21 +124,48 @@ class ChunkGenerator:
         pre = self.bus.pulls(self.start - 1, 1)      # the frame before start_met: its last read
         self._cover(pre.met[-1])
         self.prev_index = int(self.bus.read(pre.met[-1:], self.buffer.put, self.buffer.first)[0])
+        self.valued = self.buffer.first - 1          # the last message whose values are set
+        if self.lazy:
+            self.fill_values(self.prev_index)
 
     def _cover(self, until_met: float) -> None:
         """Generate messages until one is put after until_met."""
         while not len(self.buffer.put) or self.buffer.put[-1] <= until_met:
             last = self.buffer.put[-1] if len(self.buffer.put) else float(self.imu.sample_met(self.imu.next_index))
             n = max(PULLS_PER_FRAME, int((until_met - last) * 101) + 10)
-            self.buffer.extend(self.imu.messages(self.imu.next_index, n))
+            make = self.imu.timing if self.lazy else self.imu.messages
+            self.buffer.extend(make(self.imu.next_index, n))
 
-    def chunk(self, first_second: int, seconds: int) -> Chunk:
+    def fill_values(self, last_index: int) -> None:
+        """Closed loop: the S-SIRU values of every message up to last_index, in order."""
+        if last_index <= self.valued:
+            return
+        buf = self.buffer
+        for batch in buf.batches:
+            a, b = max(self.valued + 1, int(batch.index[0])), min(last_index, int(batch.index[-1]))
+            if a <= b:
+                rows = slice(a - int(batch.index[0]), b - int(batch.index[0]) + 1)
+                self.imu.fill(batch, rows)
+                buf.records[a - buf.first:b - buf.first + 1] = batch.records[rows]
+                buf.bias[a - buf.first:b - buf.first + 1] = batch.bias_deg_h[rows]
+        self.valued = last_index
+
+    def read(self, first_second: int, seconds: int):
+        """The chunk's pulls and the message each reads (timing only: no truth needed)."""
         pulls = self.bus.pulls(first_second, seconds)
         self._cover(pulls.met[-1])
-        buf = self.buffer
-        index = self.bus.read(pulls.met, buf.put, buf.first)
-        if index[0] < buf.first:
+        index = self.bus.read(pulls.met, self.buffer.put, self.buffer.first)
+        if index[0] < self.buffer.first:
             raise RuntimeError("a pull found the IMU buffer empty")
+        return pulls, index
+
+    def chunk(self, first_second: int, seconds: int, read=None, trackers: dict | None = None) -> Chunk:
+        """The chunk's arrays; `read` the result of read() and `trackers` those of cycle_trackers()
+        when the closed loop generated them cycle by cycle."""
+        pulls, index = self.read(first_second, seconds) if read is None else read
+        buf = self.buffer
+        if self.lazy:
+            self.fill_values(int(index[-1]))
         prev = np.concatenate([[self.prev_index], index[:-1]])
         seq = (pulls.second - self.start) * PULLS_PER_FRAME + pulls.k - 1
         ends = index[PULLS_PER_FRAME - 1::PULLS_PER_FRAME]              # last message read per second
@@ -140,7 +177,7 @@ class ChunkGenerator:
         att_q = self.motion.attitude(att_met).as_quat()
         last = ends - buf.first
         bias = buf.bias[last]
-        trk = self._trackers(pulls.nominal)
+        trk = self._trackers(pulls.nominal) if trackers is None else trackers
         out = Chunk(
             pull_seq=seq, pull_met=pulls.met, pull_met_read=pulls.met_read, pull_index=index,
             pull_stale=index == prev, pull_skipped=np.maximum(index - prev - 1, 0),
@@ -158,6 +195,15 @@ class ChunkGenerator:
         buf.keep_from(self.prev_index)
         return out
 
+    def cycle_trackers(self, nominal: np.ndarray, first_row: int) -> dict[str, np.ndarray]:
+        """The tracker messages going with the pulls scheduled at `nominal` (rows first_row...)."""
+        last = float(nominal[-1]) + SLOT_TOLERANCE_S
+        if not any(t.next_tag_met() <= last for _, t in self.trackers):
+            return _no_trackers()
+        out = self._trackers(nominal)
+        out["tracker_after"] = out["tracker_after"] + first_row
+        return out
+
     def _trackers(self, nominal: np.ndarray) -> dict[str, np.ndarray]:
         """Tracker messages of the chunk in bus order. The trackers are synchronised with the bus
         schedule: a message goes with the first scheduled pull at/after its tag (jitter aside)."""
@@ -169,9 +215,7 @@ class ChunkGenerator:
         order = np.lexsort((kind, after))                     # by pull row, then tracker (stable within)
         cat = lambda name: np.concatenate([getattr(b, name) for _, b in batches]) if batches else None  # noqa: E731
         if not batches:
-            return {"tracker_records": np.zeros(0, message_dtype(TrackerMessage)), "tracker_kind": kind,
-                    "tracker_after": after, "tracker_epoch": np.zeros(0), "tracker_q_true": np.zeros((0, 4)),
-                    "tracker_valid": np.zeros(0, bool)}
+            return _no_trackers()
         return {"tracker_records": np.concatenate([b.records() for _, b in batches])[order],
                 "tracker_kind": kind[order], "tracker_after": after[order], "tracker_epoch": cat("epoch_met")[order],
                 "tracker_q_true": cat("q_true")[order].reshape(-1, 4), "tracker_valid": cat("valid")[order]}

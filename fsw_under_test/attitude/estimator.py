@@ -50,6 +50,21 @@ class AttitudeEstimator:
         self._last_accepted: float | None = None  # epoch of the latest accepted measurement
         self._mask: np.ndarray | None = None     # gyro set in use
         self._history = Measurements.empty()
+        self.bias_estimation = True              # ground command: off zeroes the bias and holds it
+
+    def set_bias_estimation(self, on: bool) -> None:
+        self.bias_estimation = on
+        self._hold_bias()
+
+    def _hold_bias(self) -> None:
+        """Bias estimation off: the estimate is zero and its covariance block too, so no update moves it."""
+        f = self.filter
+        if self.bias_estimation or f is None:
+            return
+        p = f.P.copy()
+        p[3:, :] = 0.0
+        p[:, 3:] = 0.0
+        f.P, f.bias = p, (0.0, 0.0, 0.0)
 
     def load_params(self, params: EstimatorParams) -> None:
         """A flight-parameter load (commandable in flight): the filter state is kept."""
@@ -148,11 +163,13 @@ class AttitudeEstimator:
         reset = self._reset_due(epoch)
         if reset:
             f.P, self._force = self._p0(), True  # bias estimate kept
+        self._hold_bias()
         inn = f.innovation(q, r)
         if not informative and (self._force or not self._converged()):
             return False, inn.nu, inn.chi2, reset    # refused: a zero variance must not be forced in
         if self._force or inn.chi2 <= self.p.chi2_threshold:
             f.update(inn)
+            self._hold_bias()
             self._force, self._last_accepted = False, epoch
             return True, inn.nu, inn.chi2, reset
         return False, inn.nu, inn.chi2, reset

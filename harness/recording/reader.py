@@ -165,9 +165,16 @@ class RunReader:
             out.samples = blocks["/fsw/sample"][0]
         if "/run/pacing" in blocks:
             out.pacing = blocks["/run/pacing"][0]
+        for name, topic in CLOSED_LOOP_BLOCKS.items():
+            if topic in blocks:
+                setattr(out, name, blocks[topic][0])
         if truth_row is not None:
             out.truth = _truth(truth_row, blocks)
         return out
+
+
+CLOSED_LOOP_BLOCKS = {"sun": "/bus/sun_sensor", "tach": "/bus/wheel_tach", "wheel_cmds": "/fsw/wheel_cmd",
+                      "thruster_cmds": "/fsw/thruster_cmd"}   # SecondRecord field -> topic
 
 
 def _split(block: tuple) -> list[tuple[np.ndarray, list[bytes]]]:
@@ -205,4 +212,5 @@ def _truth(row: dict, blocks: dict) -> SecondTruth:
         att_met=att["met"], att_q=att["q"], att_rate=att["rate"],
         gyro_bias_deg_h=_nan_vector(row.get("gyro_bias_deg_h"), 4),
         bias_body_deg_h=_nan_vector(row.get("bias_body_deg_h"), 3),
-        ast2_rel_misalignment_arcsec=_nan_vector(row.get("ast2_rel_misalignment_arcsec"), 3))
+        ast2_rel_misalignment_arcsec=_nan_vector(row.get("ast2_rel_misalignment_arcsec"), 3),
+        control=blocks["/truth/control"][0] if "/truth/control" in blocks and len(blocks["/truth/control"][0]) else None)

@@ -30,10 +30,10 @@ from harness.recording.blocks import ENCODING, BlockLayout
 from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, Raw, json_safe,
                                          message_schema, num, object_schema)
 from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, FSW_TF, MESSAGE_TOPICS, RUN_LOG, SAMPLE_ENVELOPE,
-                                      TRUTH_ATTITUDE, TRUTH_MESSAGES, TRUTH_PULLS, TRUTH_SECOND, TRUTH_TF,
-                                      TRUTH_TRACKERS)
-from harness.recording.batch import RecordBatch
-from harness.recording.reader import Event
+                                      TRUTH_ATTITUDE, TRUTH_CONTROL, TRUTH_MESSAGES, TRUTH_PULLS, TRUTH_SECOND,
+                                      TRUTH_TF, TRUTH_TRACKERS)
+from harness.recording.batch import RecordBatch, cat_records
+from harness.recording.reader import CLOSED_LOOP_BLOCKS, Event
 from harness.recording.records import Frames, SecondRecord
 from harness.recording.timebase import TIME_RECORD, TimeBase
 from icd.messages import QUATERNION_LSB, FswAttitude
@@ -168,6 +168,7 @@ class RunRecorder:
         sample_counts = per(lambda r: r.samples)
         self._block("/fsw/sample", BLOCK_TOPICS["/fsw/sample"], first, sample_counts, b.samples)
         self._block("/run/pacing", BLOCK_TOPICS["/run/pacing"], first, per(lambda r: r.pacing), b.pacing)
+        self._closed_loop(b, first)
         envelopes = (fv.sample_envelopes([r.second for r in b.records], sample_counts, b.samples) if len(b.samples)
                      else [None] * len(b.records))
         for r, envelope in zip(b.records, envelopes):
@@ -179,6 +180,17 @@ class RunRecorder:
                 self._json(SAMPLE_ENVELOPE, "fsw.sample_envelope",
                            lambda: object_schema("fsw.sample_envelope", fv.ENVELOPE_COLS), r.second + 1.0, r.second,
                            envelope)
+
+    def _closed_loop(self, b: RecordBatch, first: int) -> None:
+        """The closed loop's blocks, only in runs that have them (open-loop recordings are unchanged)."""
+        if all(r.truth is None or r.truth.control is None for r in b.records) and not any(len(r.wheel_cmds) for r in b.records):
+            return
+        for name, topic in CLOSED_LOOP_BLOCKS.items():
+            parts = [getattr(r, name) for r in b.records]
+            self._block(topic, BLOCK_TOPICS[topic], first, [len(p) for p in parts], cat_records(parts))
+        control = [r.truth.control if r.truth is not None and r.truth.control is not None
+                   else np.zeros(0, TRUTH_CONTROL.dtype) for r in b.records]
+        self._block("/truth/control", TRUTH_CONTROL, first, [len(c) for c in control], cat_records(control))
 
     def _truth_rows(self, r: SecondRecord, steps: list[float], last: tuple | None) -> None:
         """/truth/second, then the truth's FrameTransform at its last 10 Hz row (met, q, rate)."""

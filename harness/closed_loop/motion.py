@@ -1,0 +1,100 @@
+"""The dynamics seen through devices.motion.Motion's interface, so that the S-SIRU, the trackers
+and the Sun sensor read the closed loop's truth exactly as they read scripted motion.
+
+Before start_met (the S-SIRU's pre-roll) the initial rate is extended backwards, as Motion does.
+A few microseconds past the last integrated cycle (a pull's jitter past the cycle's end) the
+truth is extrapolated with the last rate: the next cycle's command changes it by w' t^2 / 2,
+~1e-15 rad there. |a.w| is integrated per cycle with the sign of a.dtheta over the cycle (exact
+unless a.w changes sign within 20 ms).
+"""
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dynamics import Dynamics, SampledTruth
+from dynamics.rigid_body import TH, W
+
+EXTRAPOLATE_S = 0.005
+
+
+class DynamicsMotion:
+    def __init__(self, dyn: Dynamics, start_met: float) -> None:
+        self.dyn, self.start = dyn, float(start_met)
+        first = dyn.sample([self.start]) if dyn.k else None
+        self.q0 = np.array(dyn.y[:4], float) if first is None else first.q_bi[0]
+        self.w0 = np.array(dyn.y[W:W + 3], float)
+        self._cache: tuple[bytes, SampledTruth] | None = None
+        self._abs: dict[bytes, list] = {}       # axes -> [cycles folded, |a.theta| at that cycle end]
+
+    # --- the truth at instants t -------------------------------------------------------------
+    def _sample(self, t: np.ndarray) -> SampledTruth:
+        key = t.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        end = self.dyn.met
+        if len(t) and t.max() > end + EXTRAPOLATE_S:
+            raise ValueError(f"truth asked at MET {t.max():.6f}, beyond the dynamics' {end:.6f}")
+        inside = np.clip(t, self.start, end)
+        s = self.dyn.sample(inside) if self.dyn.k else self._initial(inside)
+        dt = (t - inside)[:, None]               # < 0 in the pre-roll, > 0 just past the end
+        if np.any(dt):
+            s = SampledTruth(t, s.q_bi, s.omega_b, s.body_angle_b + s.omega_b * dt, s.accel_imu_b,
+                             s.dv_imu_b + s.accel_imu_b * dt, s.dv_inertial)
+            off = dt[:, 0] != 0
+            s.q_bi[off] = (Rotation.from_quat(s.q_bi[off]) * Rotation.from_rotvec(s.omega_b[off] * dt[off])).as_quat()
+        self._cache = (key, s)
+        return s
+
+    def _initial(self, t: np.ndarray) -> SampledTruth:
+        """Before the first cycle: the initial state at every instant (t is clipped to the start)."""
+        n, zeros = len(t), np.zeros((len(t), 3))
+        return SampledTruth(t, np.tile(self.q0, (n, 1)), np.tile(self.w0, (n, 1)), zeros, zeros.copy(), zeros.copy(),
+                            zeros.copy())
+
+    def body_rate(self, t) -> np.ndarray:
+        return self._sample(np.atleast_1d(np.asarray(t, float))).omega_b
+
+    def body_angle(self, t) -> np.ndarray:
+        return self._sample(np.atleast_1d(np.asarray(t, float))).body_angle_b
+
+    def attitude(self, t) -> Rotation:
+        return Rotation.from_quat(self._sample(np.atleast_1d(np.asarray(t, float))).q_bi)
+
+    def dv_imu(self, t) -> np.ndarray:
+        return self._sample(np.atleast_1d(np.asarray(t, float))).dv_imu_b
+
+    def axis_angle(self, t, axes: np.ndarray, absolute: bool = False) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, float))
+        axes = np.asarray(axes, float)
+        signed = self.body_angle(t) @ axes.T
+        if not absolute:
+            return signed
+        ends, theta_ends, folded = self._fold(axes, float(t.min()))
+        k = np.clip(np.searchsorted(ends, t, side="right") - 1, 0, len(ends) - 1)   # the cycle t is in
+        nxt = np.minimum(k + 1, len(ends) - 1)
+        sign = np.sign((theta_ends[nxt] - theta_ends[k]) @ axes.T)
+        sign = np.where((nxt == k)[:, None], np.sign(self.body_rate(t) @ axes.T), sign)
+        out = folded[k] + sign * (signed - theta_ends[k] @ axes.T)
+        pre = t < self.start
+        out[pre] = np.abs(self.w0 @ axes.T) * (t[pre] - self.start)[:, None]
+        return out
+
+    def _fold(self, axes: np.ndarray, t_min: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The recent cycle ends (from the one before t_min and the last one folded), the body angles
+        there, and the integral of |a.w| up to each (carried from call to call)."""
+        h = self.dyn.history
+        key = axes.tobytes()
+        state = self._abs.setdefault(key, [h.t[0], np.zeros(axes.shape[0])])   # the run's start
+        t_done, value = state
+        lo = max(0, min(bisect.bisect_right(h.t, t_min) - 1, bisect.bisect_left(h.t, t_done)))
+        ends = np.array(h.t[lo:])
+        theta = np.array([row[TH:TH + 3] for row in h.rows[lo:]])
+        steps = np.abs(np.diff(theta, axis=0) @ axes.T)
+        cum = np.vstack([np.zeros((1, axes.shape[0])), np.cumsum(steps, axis=0)])
+        j = int(np.searchsorted(ends, t_done))
+        folded = value + cum - cum[j]
+        state[0], state[1] = ends[-1], folded[-1]
+        return ends, theta, folded

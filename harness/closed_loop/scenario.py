@@ -1,0 +1,157 @@
+"""The closed-loop scenario: one major frame at a time, each in 50 control cycles.
+
+Per second: the bus's pulls and which message each reads come first (clock timing only, no truth
+needed); then per cycle j the dynamics are stepped over (n + 0.02 j, n + 0.02 (j + 1)] with the
+command the FSW gave for it, the S-SIRU values of the messages its two pulls read are set from that
+truth, and the cycle's downlink is built (pulls and the tracker messages after them, due ground
+commands, Sun sensor, tachometers); the FSW's answer to CYCLE(n, j) drives cycle j + 1. At the end
+the MajorFrame (the same truth as open loop, plus the 50 Hz control rows) is assembled from what the
+cycles generated, so recording and scoring see an open-loop frame with more in it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from devices.bus import PULLS_PER_FRAME
+from devices.sun_sensor import SunSensor, SunSensorParams
+from dynamics import CycleCommand, Dynamics, InitialState, messenger_like
+from harness.closed_loop.commands import command_timeline
+from harness.closed_loop.motion import DynamicsMotion
+from harness.dispersions import disperse
+from harness.profile import Profile
+from harness.recording.layout import TRUTH_CONTROL
+from harness.scenario import MajorFrame, _frames
+from harness.scenario_chunk import TRACKER_NAMES, ChunkGenerator
+from icd.bulk import crc_fill, empty, encode_records
+from icd.messages import CONTROL_HZ, TRACKER_CAN_IDS, Cycle, GroundCommand, ImuPull, SunSensorMessage, WheelTach
+
+SUN_AXIS_B = np.array([0.0, -1.0, 0.0])          # the Sun sensor's boresight (the sunshade)
+PULLS_PER_CYCLE = PULLS_PER_FRAME // CONTROL_HZ
+CLOSED_LOOP_STREAM = 7                            # the loop's own random streams: SeedSequence(seed, spawn_key=(7,))
+
+
+@dataclass
+class CycleDownlink:
+    ids: list[int]
+    messages: list[bytes]
+    mets: list[float]
+    data_messages: int            # the first ones are device data (faults may hit them); then commands, CYCLE
+    commands: list[tuple[float, GroundCommand]]
+
+
+def _rotate_back(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q)^T v: an inertial vector in body axes (q_BI, scalar last)."""
+    x, y, z, w = q.tolist()
+    m = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return m.T @ v
+
+
+class ClosedLoopScenario:
+    def __init__(self, profile: Profile, seed: int | None = None) -> None:
+        self.seed = profile.run.seed if seed is None else seed
+        self.nominal = profile
+        self.profile, self.drawn = disperse(profile, self.seed)
+        p, loop = self.profile, self.profile.closed_loop
+        self.start = int(p.run.start_met)
+        rate0 = np.radians(p.motion.segments[0].rate_deg_s) if p.motion.segments else np.zeros(3)
+        self.params = messenger_like()
+        self.dyn = Dynamics(self.params, InitialState(met=float(self.start), q_bi=tuple(p.motion.initial_attitude),
+                                                      omega_b=tuple(rate0.tolist()),
+                                                      wheel_speed_rad_s=tuple(loop.initial_wheel_speed_rad_s)))
+        self.motion = DynamicsMotion(self.dyn, self.start)
+        self.gen = ChunkGenerator(p, self.seed, motion=self.motion)
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(CLOSED_LOOP_STREAM,)))
+        self.sun_sensor = SunSensor(SunSensorParams(noise_deg=loop.sun_sensor_noise_deg), rng)
+        q0 = Rotation.from_quat(p.motion.initial_attitude)
+        sun = np.asarray(loop.sun_direction, float) if loop.sun_direction is not None else q0.apply(SUN_AXIS_B)
+        self.sun_i = sun / np.linalg.norm(sun)
+        self.timeline = command_timeline(p)
+        self.axes = np.array([w.axis for w in self.params.wheels])
+        self.spin_inertia = np.array([w.spin_inertia_kg_m2 for w in self.params.wheels])
+        self.command = CycleCommand((0.0,) * len(self.params.wheels))
+        self._seq = 0
+
+    # --- one second ----------------------------------------------------------------------------
+    def begin(self, second: int) -> None:
+        self.second = second
+        self._read = self.gen.read(second, 1)
+        self._trackers: list[dict] = []
+        self._control = np.zeros(CONTROL_HZ, TRUTH_CONTROL.dtype)
+        self._sun = empty(SunSensorMessage, CONTROL_HZ)
+        self._tach = empty(WheelTach, CONTROL_HZ)
+        pulls, index = self._read
+        self._pulls = empty(ImuPull, len(index))
+        self._pulls["pull_seq"] = (pulls.second - self.start) * PULLS_PER_FRAME + pulls.k - 1
+        self._pulls["met"] = pulls.met_read
+
+    def apply(self, wheel_torque: tuple, thruster_on_s: tuple = ()) -> None:
+        """The FSW's command for the next cycle (the last one is held when none came)."""
+        self.command = CycleCommand(tuple(wheel_torque), tuple(thruster_on_s))
+
+    def cycle(self, j: int) -> CycleDownlink:
+        truth = self.dyn.step(self.command)
+        self.command = CycleCommand(self.command.wheel_torque_nm)       # on-times count for one cycle only
+        pulls, index = self._read
+        rows = slice(PULLS_PER_CYCLE * j, PULLS_PER_CYCLE * (j + 1))
+        self.gen.fill_values(int(index[rows].max()))
+        buf = self.gen.buffer
+        self._pulls["imu"][rows] = buf.records[index[rows] - buf.first]
+        crc_fill(self._pulls[rows])
+        trk = self.gen.cycle_trackers(pulls.nominal[rows], rows.start)
+        self._trackers.append(trk)
+        self._record_truth(j, truth)
+        return self._downlink(j, rows, trk, pulls.met[rows], float(truth.met))
+
+    def _downlink(self, j: int, rows: slice, trk: dict, pull_met: np.ndarray, end: float) -> CycleDownlink:
+        pull_bytes = encode_records(self._pulls[rows])
+        trk_bytes = encode_records(trk["tracker_records"]) if len(trk["tracker_records"]) else []
+        ids, messages, mets = [], [], []
+        for k, data in enumerate(pull_bytes):
+            ids.append(ImuPull.CAN_ID), messages.append(data), mets.append(float(pull_met[k]))
+            for t in np.flatnonzero(trk["tracker_after"] == rows.start + k).tolist():
+                ids.append(TRACKER_CAN_IDS[TRACKER_NAMES[int(trk["tracker_kind"][t])]])
+                messages.append(trk_bytes[t]), mets.append(float(pull_met[k]))
+        ids += [SunSensorMessage.CAN_ID, WheelTach.CAN_ID]
+        messages += encode_records(crc_fill(self._sun[j:j + 1])) + encode_records(crc_fill(self._tach[j:j + 1]))
+        mets += [end, end]
+        data = len(ids)
+        due = self.timeline.due(end)
+        for met, cmd in due:
+            ids.append(GroundCommand.CAN_ID), messages.append(cmd.encode()), mets.append(end)
+        ids.append(Cycle.CAN_ID), messages.append(Cycle(self.second, j).encode()), mets.append(end)
+        return CycleDownlink(ids, messages, mets, data, due)
+
+    def _record_truth(self, j: int, truth) -> None:
+        q = np.array(truth.q_bi)
+        q = -q if q[3] < 0 else q
+        rate = np.array(truth.omega_b)
+        speeds = np.array(truth.wheel_speed_rad_s)
+        sun_b = _rotate_back(q, self.sun_i)
+        row = self._control[j]
+        row["met"], row["q"], row["rate"], row["wheel_speed"] = truth.met, q, rate, speeds
+        row["wheel_torque"] = truth.wheel_torque_nm
+        row["wheel_momentum"] = (self.spin_inertia * (speeds + self.axes @ rate)) @ self.axes
+        row["sun_error"] = math.degrees(math.acos(min(1.0, max(-1.0, float(sun_b @ SUN_AXIS_B)))))
+        row["dv"] = truth.dv_inertial
+        row["valves"] = sum(1 << i for i, v in enumerate(truth.valves_open) if v)
+        alpha, beta, valid = self.sun_sensor.measure_one(q, self.sun_i)
+        tach = self.dyn.read_tachometers()
+        self._seq += 1
+        self._sun[j]["seq"], self._sun[j]["status"], self._sun[j]["alpha"], self._sun[j]["beta"] = \
+            self._seq & 0xFF, int(valid), alpha, beta
+        self._tach[j]["seq"], self._tach[j]["count"], self._tach[j]["speed"] = self._seq & 0xFF, tach.count, tach.speed_rad_s
+
+    def end(self) -> MajorFrame:
+        """The second's MajorFrame, assembled from its cycles (call after cycle 49)."""
+        trk = {k: np.concatenate([t[k] for t in self._trackers]) for k in self._trackers[0]}
+        (frame,) = _frames(self.gen, self.second, 1, self._read, trk)
+        frame.truth.control = self._control
+        frame.sun, frame.tach = self._sun, self._tach
+        return frame
+

@@ -155,7 +155,7 @@ class Runtime:
         report = self.fsw.on_second(second, *self._inputs())
         self._cycle_from = 0
         control = self.fsw.control
-        if control is not None:
+        if control is not None and control.active:      # closed loop: a CYCLE has been answered
             for m in report.extra:
                 if isinstance(m, FswAttitude):
                     control.attitude(m)

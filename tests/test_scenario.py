@@ -104,7 +104,7 @@ def test_truth_fields_are_the_architecture_contract():
                      "msg_index", "msg_time_tag", "msg_sample_met", "msg_put_met", "msg_read_by",
                      "msg_body_angle", "msg_imu_clock", "messages_in_second", "trk_name", "trk_epoch_met",
                      "trk_tag_met", "trk_q_true", "trk_valid", "att_met", "att_q", "att_rate", "gyro_bias_deg_h",
-                     "bias_body_deg_h", "ast2_rel_misalignment_arcsec"]
+                     "bias_body_deg_h", "ast2_rel_misalignment_arcsec", "control"]
 
 
 def test_bus_order_puts_each_tracker_message_after_its_pull(frames):

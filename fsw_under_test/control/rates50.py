@@ -13,11 +13,11 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
-from icd.geometry import ACCEL_AXES, GYRO_AXES
+from fsw_under_test.attitude.gyro_rates import GyroCalibration
+from icd.geometry import ACCEL_AXES
 from icd.messages import ACCEL_LSB_M_S, GYRO_LSB_RAD, GYRO_VALID_BITS, IMU_COUNTS_PER_S
 
 _PULL = struct.Struct("<Id24sH")
@@ -51,20 +51,42 @@ def _wrap(a: tuple, b: tuple) -> list[int]:
     return [((x - y + 32768) & 0xFFFF) - 32768 for x, y in zip(a, b)]
 
 
-@lru_cache(maxsize=32)
-def _solver(mask: int, accel: bool) -> tuple | None:
+def _rows(axes: np.ndarray, mask: int) -> tuple | None:
     """Rows of the least-squares map from the valid sensors' increments to body axes (None below 3)."""
     use = [i for i in range(4) if mask >> i & 1]
     if len(use) < 3:
         return None
-    pinv = np.linalg.pinv((ACCEL_AXES if accel else GYRO_AXES)[use])
     full = np.zeros((3, 4))
-    full[:, use] = pinv
+    full[:, use] = np.linalg.pinv(axes[use])
     return tuple(tuple(row) for row in full.tolist())
 
 
-def _body(solver: tuple, d: list[int], lsb: float) -> tuple[float, float, float]:
-    return tuple(lsb * (r[0] * d[0] + r[1] * d[1] + r[2] * d[2] + r[3] * d[3]) for r in solver)
+ACCEL_ROWS = _rows(ACCEL_AXES, 15)
+
+
+class GyroSolver:
+    """Gyro counter increments -> body angle, with the ground calibration the FSW was loaded with
+    (the attitude task's: axes, symmetric and asymmetric scale factors), over the valid gyros."""
+
+    def __init__(self, cal: GyroCalibration = GyroCalibration()) -> None:
+        self.axes = np.asarray(cal.axes, float)
+        self.sf = tuple(float(x) for x in cal.scale_factor)
+        self.asf = tuple(float(x) for x in cal.asym_scale_factor)
+        self._rows: dict[int, tuple | None] = {}
+
+    def body(self, mask: int, d: list[int]) -> tuple[float, float, float] | None:
+        rows = self._rows.get(mask, 0)
+        if rows == 0:
+            rows = self._rows[mask] = _rows(self.axes, mask)
+        if rows is None:
+            return None
+        a = [GYRO_LSB_RAD * x / (1.0 + s + (f if x > 0 else -f if x < 0 else 0.0))
+             for x, s, f in zip(d, self.sf, self.asf)]
+        return tuple(r[0] * a[0] + r[1] * a[1] + r[2] * a[2] + r[3] * a[3] for r in rows)
+
+
+def _accel_body(d: list[int]) -> tuple[float, float, float]:
+    return tuple(ACCEL_LSB_M_S * (r[0] * d[0] + r[1] * d[1] + r[2] * d[2] + r[3] * d[3]) for r in ACCEL_ROWS)
 
 
 @dataclass(slots=True)
@@ -76,7 +98,8 @@ class CycleImu:
 class CountCycleImu:
     """Build 4.9 and ours: each new message against the last new one, dt from the IMU counts."""
 
-    def __init__(self) -> None:
+    def __init__(self, gyros: GyroSolver = GyroSolver()) -> None:
+        self.gyros = gyros
         self.last: Reading | None = None
 
     def cycle(self, pulls: list[Reading]) -> CycleImu:
@@ -88,11 +111,10 @@ class CountCycleImu:
             self.last = r
             if last is None:
                 continue
-            gyros = _solver(r.gyro_mask & last.gyro_mask, False)
-            if gyros is None:
+            d_angle = self.gyros.body(r.gyro_mask & last.gyro_mask, _wrap(r.gyro, last.gyro))
+            if d_angle is None:
                 continue
-            d_angle = _body(gyros, _wrap(r.gyro, last.gyro), GYRO_LSB_RAD)
-            d_v = _body(_solver(15, True), _wrap(r.accel, last.accel), ACCEL_LSB_M_S)
+            d_v = _accel_body(_wrap(r.accel, last.accel))
             dt += ((r.tag - last.tag) & 0xFFFF) / IMU_COUNTS_PER_S
             angle = [a + b for a, b in zip(angle, d_angle)]
             dv = [a + b for a, b in zip(dv, d_v)]
@@ -102,8 +124,8 @@ class CountCycleImu:
 class Build47CycleImu:
     """Build 4.7: MET tags, 0 for a stale message; the dt check; no retention of the last good angles."""
 
-    def __init__(self, tolerance_s: float) -> None:
-        self.tolerance = tolerance_s
+    def __init__(self, tolerance_s: float, gyros: GyroSolver = GyroSolver()) -> None:
+        self.tolerance, self.gyros = tolerance_s, gyros
         self.prev: tuple[float, bool, Reading] | None = None    # tag, accepted, reading
 
     def cycle(self, pulls: list[Reading]) -> CycleImu:
@@ -116,12 +138,11 @@ class Build47CycleImu:
             self.prev = (tag, accepted, r)
             if prev is None or not (accepted and prev[1]):
                 continue
-            gyros = _solver(r.gyro_mask & prev[2].gyro_mask, False)
-            if gyros is None:
+            d_angle = self.gyros.body(r.gyro_mask & prev[2].gyro_mask, _wrap(r.gyro, prev[2].gyro))
+            if d_angle is None:
                 continue
-            d_angle = _body(gyros, _wrap(r.gyro, prev[2].gyro), GYRO_LSB_RAD)
             rates.append(tuple(a / NOMINAL_DT_S for a in d_angle))
-            d_v = _body(_solver(15, True), _wrap(r.accel, prev[2].accel), ACCEL_LSB_M_S)
+            d_v = _accel_body(_wrap(r.accel, prev[2].accel))
             dv = [a + b for a, b in zip(dv, d_v)]
         if not rates:
             return CycleImu(None, tuple(dv))

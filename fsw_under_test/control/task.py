@@ -12,7 +12,8 @@ import math
 from fsw_under_test.control.guidance import CYCLE_S, Burn
 from fsw_under_test.control.law import ControlLaw
 from fsw_under_test.control.params import ControlParams
-from fsw_under_test.control.rates50 import Build47CycleImu, CountCycleImu, read_pull
+from fsw_under_test.control.rates50 import Build47CycleImu, CountCycleImu, GyroSolver, read_pull
+from fsw_under_test.attitude import EstimatorParams
 from fsw_under_test.attitude import quat
 from icd.messages import (CMD_BIAS_ESTIMATION, CMD_MODE, CMD_TCM, CONTROL_BIAS_ESTIMATION, CONTROL_BURNING,
                           CONTROL_CUT_OFF, CONTROL_SUN_VALID, MODE_EA, MODE_INERTIAL, MODE_TCM, QUATERNION_LSB,
@@ -46,11 +47,13 @@ class ControlTask:
         self.speeds = NO_THRUST
         self.burn: Burn | None = None
         self._rate_sum, self._cycles = [0.0, 0.0, 0.0], 0
+        self.active = False                     # set by the first cycle: open-loop runs never see one
 
     @classmethod
     def for_build(cls, build47: bool, params: dict) -> "ControlTask":
         p = ControlParams.from_flight_params(params)
-        return cls(Build47CycleImu(p.dt_tolerance_s) if build47 else CountCycleImu(), p)
+        gyros = GyroSolver(EstimatorParams.from_flight_params(params).calibration)   # the attitude task's
+        return cls(Build47CycleImu(p.dt_tolerance_s, gyros) if build47 else CountCycleImu(gyros), p)
 
     # --- inputs ----------------------------------------------------------------------------
     def command(self, c: GroundCommand) -> None:
@@ -79,6 +82,7 @@ class ControlTask:
               tach: WheelTach | None) -> list[Message]:
         """THRUSTER_CMD (while burning) and WHEEL_CMD for the next cycle."""
         met = second + CYCLE_S * (cycle + 1)
+        self.active = True
         imu = self.imu.cycle([r for r in map(read_pull, pulls) if r is not None])
         if imu.rate is not None:
             self.rate = imu.rate

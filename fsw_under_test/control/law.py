@@ -22,7 +22,8 @@ def cross(a: Vec, b: Vec) -> Vec:
 
 
 def mat_vec(m, v: Vec) -> Vec:
-    return tuple(r[0] * v[0] + r[1] * v[1] + r[2] * v[2] for r in m)
+    (a, b, c), (x, y, z) = m, v
+    return (a[0] * x + a[1] * y + a[2] * z, b[0] * x + b[1] * y + b[2] * z, c[0] * x + c[1] * y + c[2] * z)
 
 
 def _pseudo_inverse_rows() -> tuple:
@@ -43,24 +44,26 @@ class ControlLaw:
 
     def wheel_momentum(self, speeds: tuple, rate: Vec) -> tuple[list[float], Vec]:
         """Each wheel's absolute spin momentum and their sum in body axes (speeds are relative)."""
-        h = [self.j * (om + g[0] * rate[0] + g[1] * rate[1] + g[2] * rate[2]) for om, g in zip(speeds, sc.WHEEL_AXES)]
-        total = tuple(sum(hi * g[k] for hi, g in zip(h, sc.WHEEL_AXES)) for k in range(3))
-        return h, total
+        j, (wx, wy, wz) = self.j, rate
+        h = [j * (om + g[0] * wx + g[1] * wy + g[2] * wz) for om, g in zip(speeds, sc.WHEEL_AXES)]
+        (g0, g1, g2, g3), (h0, h1, h2, h3) = sc.WHEEL_AXES, h
+        return h, (h0 * g0[0] + h1 * g1[0] + h2 * g2[0] + h3 * g3[0], h0 * g0[1] + h1 * g1[1] + h2 * g2[1] + h3 * g3[1],
+                   h0 * g0[2] + h1 * g1[2] + h2 * g2[2] + h3 * g3[2])
 
     def torque_demand(self, phi: Vec, rate: Vec, rate_cmd: Vec, wn: float, h_total: Vec) -> Vec:
         kp, kd = wn * wn, 2.0 * self.p.damping * wn
-        accel = tuple(kp * a + kd * (c - w) for a, c, w in zip(phi, rate_cmd, rate))
+        accel = (kp * phi[0] + kd * (rate_cmd[0] - rate[0]), kp * phi[1] + kd * (rate_cmd[1] - rate[1]),
+                 kp * phi[2] + kd * (rate_cmd[2] - rate[2]))
         iw = mat_vec(self.inertia, rate)
-        gyro = cross(rate, tuple(a + b for a, b in zip(iw, h_total)))
-        return tuple(a + b for a, b in zip(mat_vec(self.inertia, accel), gyro))
+        gx, gy, gz = cross(rate, (iw[0] + h_total[0], iw[1] + h_total[1], iw[2] + h_total[2]))
+        ax, ay, az = mat_vec(self.inertia, accel)
+        return (ax + gx, ay + gy, az + gz)
 
     def wheel_torques(self, tau: Vec, h: list[float]) -> tuple[float, ...]:
-        null = sc.WHEEL_NULL
-        excess = sum(n * hi for n, hi in zip(null, h)) - 2.0 * self.j * self.p.null_speed_rad_s
-        u = [-(r[0] * tau[0] + r[1] * tau[1] + r[2] * tau[2]) - self.p.null_gain_per_s * excess * n
-             for r, n in zip(G_PINV, null)]
-        limit = self.p.max_torque_nm
-        return tuple(min(max(x, -limit), limit) for x in u)
+        null, (tx, ty, tz) = sc.WHEEL_NULL, tau
+        excess = null[0] * h[0] + null[1] * h[1] + null[2] * h[2] + null[3] * h[3] - 2.0 * self.j * self.p.null_speed_rad_s
+        k, limit = self.p.null_gain_per_s * excess, self.p.max_torque_nm
+        return tuple(min(max(-(r[0] * tx + r[1] * ty + r[2] * tz) - k * n, -limit), limit) for r, n in zip(G_PINV, null))
 
     def ea(self, sun: Vec | None, rate: Vec, speeds: tuple) -> tuple[float, ...]:
         """EA mode: Sun axis on the measured Sun (rate damping only while the Sun is not seen)."""

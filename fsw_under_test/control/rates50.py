@@ -42,13 +42,16 @@ def read_pull(data: bytes) -> Reading | None:
     if binascii.crc_hqx(imu[:-2], 0xFFFF) != int.from_bytes(imu[-2:], "little"):
         return None
     _, status, _, tag, g0, g1, g2, g3, a0, a1, a2, a3, _ = _IMU.unpack(imu)
-    mask = sum(1 << i for i, bit in enumerate(GYRO_VALID_BITS) if status & bit)
-    return Reading(met, imu, tag, (g0, g1, g2, g3), (a0, a1, a2, a3), mask)
+    return Reading(met, imu, tag, (g0, g1, g2, g3), (a0, a1, a2, a3), _GYRO_MASK[status])
 
 
-def _wrap(a: tuple, b: tuple) -> list[int]:
-    """Counter differences a - b of 16-bit wrapping counters."""
-    return [((x - y + 32768) & 0xFFFF) - 32768 for x, y in zip(a, b)]
+_GYRO_MASK = tuple(sum(1 << i for i, bit in enumerate(GYRO_VALID_BITS) if status & bit) for status in range(256))
+
+
+def _wrap(a: tuple, b: tuple) -> tuple[int, int, int, int]:
+    """Counter differences a - b of 16-bit wrapping counters (written out: this runs 100 times a second)."""
+    return (((a[0] - b[0] + 32768) & 0xFFFF) - 32768, ((a[1] - b[1] + 32768) & 0xFFFF) - 32768,
+            ((a[2] - b[2] + 32768) & 0xFFFF) - 32768, ((a[3] - b[3] + 32768) & 0xFFFF) - 32768)
 
 
 def _rows(axes: np.ndarray, mask: int) -> tuple | None:
@@ -80,13 +83,21 @@ class GyroSolver:
             rows = self._rows[mask] = _rows(self.axes, mask)
         if rows is None:
             return None
-        a = [GYRO_LSB_RAD * x / (1.0 + s + (f if x > 0 else -f if x < 0 else 0.0))
-             for x, s, f in zip(d, self.sf, self.asf)]
-        return tuple(r[0] * a[0] + r[1] * a[1] + r[2] * a[2] + r[3] * a[3] for r in rows)
+        (s0, s1, s2, s3), (f0, f1, f2, f3), (d0, d1, d2, d3) = self.sf, self.asf, d
+        a0 = GYRO_LSB_RAD * d0 / (1.0 + s0 + (f0 if d0 > 0 else -f0 if d0 < 0 else 0.0))
+        a1 = GYRO_LSB_RAD * d1 / (1.0 + s1 + (f1 if d1 > 0 else -f1 if d1 < 0 else 0.0))
+        a2 = GYRO_LSB_RAD * d2 / (1.0 + s2 + (f2 if d2 > 0 else -f2 if d2 < 0 else 0.0))
+        a3 = GYRO_LSB_RAD * d3 / (1.0 + s3 + (f3 if d3 > 0 else -f3 if d3 < 0 else 0.0))
+        r, q, t = rows
+        return (r[0] * a0 + r[1] * a1 + r[2] * a2 + r[3] * a3, q[0] * a0 + q[1] * a1 + q[2] * a2 + q[3] * a3,
+                t[0] * a0 + t[1] * a1 + t[2] * a2 + t[3] * a3)
 
 
-def _accel_body(d: list[int]) -> tuple[float, float, float]:
-    return tuple(ACCEL_LSB_M_S * (r[0] * d[0] + r[1] * d[1] + r[2] * d[2] + r[3] * d[3]) for r in ACCEL_ROWS)
+def _accel_body(d: tuple) -> tuple[float, float, float]:
+    (r, q, t), (d0, d1, d2, d3) = ACCEL_ROWS, d
+    return (ACCEL_LSB_M_S * (r[0] * d0 + r[1] * d1 + r[2] * d2 + r[3] * d3),
+            ACCEL_LSB_M_S * (q[0] * d0 + q[1] * d1 + q[2] * d2 + q[3] * d3),
+            ACCEL_LSB_M_S * (t[0] * d0 + t[1] * d1 + t[2] * d2 + t[3] * d3))
 
 
 @dataclass(slots=True)
@@ -103,7 +114,7 @@ class CountCycleImu:
         self.last: Reading | None = None
 
     def cycle(self, pulls: list[Reading]) -> CycleImu:
-        angle, dv, dt = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0
+        ax = ay = az = vx = vy = vz = dt = 0.0
         for r in pulls:
             last = self.last
             if last is not None and r.imu == last.imu:
@@ -116,9 +127,9 @@ class CountCycleImu:
                 continue
             d_v = _accel_body(_wrap(r.accel, last.accel))
             dt += ((r.tag - last.tag) & 0xFFFF) / IMU_COUNTS_PER_S
-            angle = [a + b for a, b in zip(angle, d_angle)]
-            dv = [a + b for a, b in zip(dv, d_v)]
-        return CycleImu(tuple(a / dt for a in angle) if dt > 0 else None, tuple(dv))
+            ax, ay, az = ax + d_angle[0], ay + d_angle[1], az + d_angle[2]
+            vx, vy, vz = vx + d_v[0], vy + d_v[1], vz + d_v[2]
+        return CycleImu((ax / dt, ay / dt, az / dt) if dt > 0 else None, (vx, vy, vz))
 
 
 class Build47CycleImu:

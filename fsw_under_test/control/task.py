@@ -83,14 +83,19 @@ class ControlTask:
         """THRUSTER_CMD (while burning) and WHEEL_CMD for the next cycle."""
         met = second + CYCLE_S * (cycle + 1)
         self.active = True
-        imu = self.imu.cycle([r for r in map(read_pull, pulls) if r is not None])
+        readings = [read_pull(p) for p in pulls]
+        imu = self.imu.cycle([r for r in readings if r is not None])
         if imu.rate is not None:
             self.rate = imu.rate
-        rate = tuple(w - b for w, b in zip(self.rate, self.bias))
-        self._rate_sum = [s + w for s, w in zip(self._rate_sum, rate)]
+        (wx, wy, wz), (bx, by, bz) = self.rate, self.bias
+        rate = (wx - bx, wy - by, wz - bz)
+        total = self._rate_sum
+        total[0] += rate[0]
+        total[1] += rate[1]
+        total[2] += rate[2]
         self._cycles += 1
         if self.q is not None:
-            self.q = quat.mul(self.q, quat.from_rotvec(tuple(w * CYCLE_S for w in rate)))
+            self.q = quat.mul(self.q, quat.from_rotvec((rate[0] * CYCLE_S, rate[1] * CYCLE_S, rate[2] * CYCLE_S)))
         if sun is not None:
             self.sun = sun_vector(sun)
         if tach is not None:

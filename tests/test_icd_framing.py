@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from icd.framing import Frame, make_framing
-from icd.messages import (ALL_MESSAGES, Ack, FswAttitude, FswAttitudeCov, FswSample, FswSecond, Hello,
-                          ImuPull, Stop, Sync,
-                          TRACKER_CAN_IDS, TrackerMessage)
+from icd.messages import (ALL_MESSAGES, Ack, Cycle, FswAttitude, FswAttitudeCov, FswControl, FswSample, FswSecond,
+                          GroundCommand, Hello, ImuPull, Stop, SunSensorMessage, Sync, ThrusterCommand,
+                          TRACKER_CAN_IDS, TrackerMessage, WheelCommand, WheelTach)
 from icd_strategies import any_message, can_wire, message_of
 
 
@@ -143,7 +143,9 @@ def test_serial_unknown_id_is_corrupted():
 # message sizes (CRC included) and the CAN FD data length each is padded to, worked by hand
 FD_LENGTHS = {ImuPull: (38, 48), TrackerMessage: (34, 48), Sync: (6, 6), Stop: (6, 6), Ack: (6, 6),
               Hello: (26, 32), FswSample: (32, 32), FswSecond: (36, 48),
-              FswAttitude: (58, 64), FswAttitudeCov: (58, 64)}
+              FswAttitude: (58, 64), FswAttitudeCov: (58, 64), SunSensorMessage: (8, 8), WheelTach: (28, 32),
+              GroundCommand: (26, 32), Cycle: (7, 7), WheelCommand: (24, 24), ThrusterCommand: (24, 24),
+              FswControl: (44, 48)}
 
 
 @pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.NAME)

@@ -127,7 +127,10 @@ def test_blocks_decode_from_the_documented_layout_with_the_standard_reader(tmp_p
                 assert [r["pull_seq"][0] for r in decoded] == [p for w in written for p in w.truth.pull_seq.tolist()]
             if channel.topic == "/fsw/sample":
                 assert decoded[0]["time_tag"] == [START + 0.0055] and decoded[0]["rate"][1] == -0.25
-    assert seen >= set(BLOCK_TOPICS) - {"/bus/ast2", "/run/pacing"} | {"/fsw/second", "/fsw/attitude", "/truth/second"}
+    closed_loop = {"/truth/control", "/bus/sun_sensor", "/bus/wheel_tach", "/fsw/wheel_cmd", "/fsw/thruster_cmd"}
+    assert seen >= set(BLOCK_TOPICS) - {"/bus/ast2", "/run/pacing"} - closed_loop | {"/fsw/second", "/fsw/attitude",
+                                                                                    "/truth/second"}
+    assert not seen & closed_loop          # an open-loop recording has no closed-loop channels
 
 
 def test_json_channels_are_strict_json_with_required_fields(tmp_path):

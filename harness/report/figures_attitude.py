@@ -114,6 +114,8 @@ def fig_misalignment(d: FigureData) -> bytes:
 
 
 def _moving_mean(x: np.ndarray, window: int) -> np.ndarray:
+    if not len(x):                              # no NEES at all (FSW_ATTITUDE without FSW_ATT_COV)
+        return x
     window = max(1, min(window, len(x)))        # "same" convolution keeps len(x) only if window <= len(x)
     ok = np.isfinite(x)
     num = np.convolve(np.where(ok, x, 0.0), np.ones(window), "same")

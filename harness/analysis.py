@@ -31,7 +31,8 @@ def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:
                         profile=str(metadata.get("profile_name") or profile.run.name), fsw=str(metadata.get("fsw", "")),
                         link=str(metadata.get("link", "")), clock=str(metadata.get("clock", "")), seed=seed,
                         faults=injected_faults(profile),
-                        calibration=CalibrationGap.of(disperse(profile, seed)[0] if seed is not None else profile))
+                        calibration=CalibrationGap.of(disperse(profile, seed)[0] if seed is not None else profile),
+                        closed_loop=profile.closed_loop, commands=profile.commands)
 
 
 class RunAnalysis:
@@ -39,7 +40,8 @@ class RunAnalysis:
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.scorer = Scorer(setup)
-        self.figures = FigureData(setup.start_met, span_s, self.scorer.t0, setup.start_met + self.scorer.attitude_warmup_s)
+        self.figures = FigureData(setup.start_met, span_s, self.scorer.t0, setup.start_met + self.scorer.attitude_warmup_s,
+                                  self.scorer.timeline)
         self.series = SeriesWriter(self.out / SERIES_FILE)
         self._batch: list[SecondRecord] = []
 

@@ -116,6 +116,29 @@ METRICS: dict[str, Metric] = {
     "tracker_only_entries": Metric("", "entries into tracker-only mode"),
     "tracker_only_exits": Metric("", "exits from tracker-only mode"),
     "tracker_only_seconds": Metric("s", "seconds in tracker-only mode"),
+    # the closed loop (harness.scoring.control, .burn; closed-loop runs only): EA = the command
+    # timeline's EA windows (not within 600 s of a return to EA), spin = true body rate about +Y
+    "control_cycles": Metric("", "50 Hz control cycles scored (truth control rows after the warm-up)"),
+    "wheel_commands_missing": Metric("", "scored control cycles no WHEEL_CMD answered"),
+    "spin_rate_dip_max_deg_s": Metric("deg/s", "largest drop of the true spin rate below the EA spin command, "
+                                      "EA cycles (Fig 9's transient; positive: slower than commanded)"),
+    "spin_rate_trend_deg_s_per_h": Metric("deg/s/h", "least-squares slope of the true spin rate, EA cycles from "
+                                          "the warm-up to the first bias-estimation-off command (Fig 3's decrease)"),
+    "bias_estimate_trend_deg_h_per_h": Metric("deg/h/h", "least-squares slope of the FSW's Y bias estimate "
+                                              "(FSW_ATTITUDE), same window (Fig 2's growth)"),
+    "spin_rate_after_command_mean_deg_s": Metric("deg/s", "mean true spin rate, EA cycles from 600 s after the "
+                                                 "bias-estimation-off command to the end (Fig 3's recovery)"),
+    "bias_estimate_after_command_deg_h": Metric("deg/h", "mean FSW Y bias estimate over the same window"),
+    "pointing_error_max_deg": Metric("deg", "largest true angle between the Sun sensor boresight (-Y) and the Sun, "
+                                     "EA cycles"),
+    "wheel_momentum_max_nms": Metric("N m s", "largest |sum of the wheels' momenta| (body), any mode"),
+    "tcm_dv_error_mm_s": Metric("mm/s", "true |dV| of the first TCM after the warm-up (command to 1 s after "
+                                "the last open valve) - target (positive: over-burn)"),
+    "tcm_burn_time_s": Metric("s", "burn time T: last - first cycle end with a valve open, plus one cycle"),
+    "tcm_burn_time_error_ms": Metric("ms", "T - target / (true |dV| / T): burn time beyond what the burn's mean "
+                                     "true acceleration needed for the target"),
+    "tcm_dv_fsw_mm_s": Metric("mm/s", "FSW_CONTROL dv at the cut-off report - true |dV| at the end of that "
+                              "frame: the FSW's dV measurement error"),
     # the FSW's loaded gyro calibration against the true errors (harness.scoring.notes)
     "gyro_calibration_gap_arcsec": Metric("arcsec", "largest |true - loaded| gyro misalignment du or dv"),
     "gyro_calibration_gap_ppm": Metric("ppm", "largest |true - loaded| gyro scale factor (symmetric or asymmetric)"),

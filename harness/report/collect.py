@@ -1,6 +1,7 @@
 """What the report's figures plot, gathered frame by frame from the scorer's joins in bounded memory:
 envelopes of the per-pull and per-second series (harness.report.envelope) and the tail of the
-last complete burst (the paper's Fig 8) kept exactly."""
+last complete burst (the paper's Fig 8) kept exactly; closed-loop series in .control
+(harness.report.collect_control)."""
 from __future__ import annotations
 
 from collections import Counter
@@ -9,9 +10,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.recording.batch import RecordBatch
+from harness.report.collect_control import ControlFigureData
 from harness.report.envelope import Envelope
 from harness.scoring import Derived
 from harness.scoring.attitude_join import ARCSEC, nees3, nees6
+from harness.scoring.commands import CommandTimeline
 from harness.scoring.counts import BURST_GAP_S
 from icd.messages import ATT_RESET, ATT_TRACKER_ONLY, FswSecond
 
@@ -34,8 +37,10 @@ class _Tail:
 
 
 class FigureData:
-    def __init__(self, start: float, span: float, t0: float, attitude_t0: float) -> None:
+    def __init__(self, start: float, span: float, t0: float, attitude_t0: float,
+                 timeline: CommandTimeline | None = None) -> None:
         self.start, self.t0, self.attitude_t0 = start, t0, attitude_t0
+        self.control = ControlFigureData(start, span, t0, timeline or CommandTimeline(start))
         self.pull_dt = Envelope(start, span)
         self.tag_error_ms = Envelope(start, span)
         self.rate_error = Envelope(start, span)
@@ -77,6 +82,7 @@ class FigureData:
                     rows["innovation"] / ARCSEC, rows["chi2"], rows["misalignment"], rows["mis_truth"],
                     (rows["flags"] & ATT_RESET) != 0, (rows["flags"] & ATT_TRACKER_ONLY) != 0])
             self.attitude.add(rows["epoch"], values)
+        self.control.add(b, d.control)
 
     def _burst_tail(self, met: np.ndarray, dt: np.ndarray, odd: np.ndarray) -> None:
         if len(met):

@@ -86,6 +86,19 @@ def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
             f"<p>Scored from MET {_fmt(summary.metrics.get('attitude_scored_from_met'))}.</p>" + _figures(figures))
 
 
+CONTROL_KEYS = ("spin_rate_dip_max_deg_s", "spin_rate_trend_deg_s_per_h", "bias_estimate_trend_deg_h_per_h",
+                "spin_rate_after_command_mean_deg_s", "bias_estimate_after_command_deg_h", "pointing_error_max_deg",
+                "wheel_momentum_max_nms", "tcm_dv_error_mm_s", "tcm_burn_time_s", "tcm_burn_time_error_ms",
+                "tcm_dv_fsw_mm_s", "control_cycles", "wheel_commands_missing")
+
+
+def _control(summary: Summary, figures: dict[str, bytes] | None) -> str:
+    if figures is None:
+        return ""
+    rows = [(k, summary.metrics[k]) for k in CONTROL_KEYS if k in summary.metrics]
+    return "<h2>Closed loop</h2><table>" + _rows(rows) + "</table>" + _figures(figures)
+
+
 def _faults(summary: Summary) -> str:
     """The profile's injected faults, when and where, and the metrics that show what became of each."""
     if not summary.faults:
@@ -106,7 +119,8 @@ class RecordingInfo:
 
 
 def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
-                attitude_figures: dict[str, bytes] | None = None) -> str:
+                attitude_figures: dict[str, bytes] | None = None,
+                control_figures: dict[str, bytes] | None = None) -> str:
     verdict = "BROKEN" if summary.broken else ("PASS" if summary.passed else "FAIL")
     head = (f'<div class="banner {"pass" if summary.passed else "fail"}">{verdict}: '
             f"{escape(summary.profile)} — FSW {escape(summary.fsw)}, link {escape(summary.link)}, "
@@ -118,10 +132,10 @@ def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
                  + "".join(f"<li>{escape(note)}</li>" for note in summary.notes) + "</ul></div>")
     info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
             f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
-    figs = _figures(figures)
+    figs = _figures(figures) + _attitude(summary, attitude_figures) + _control(summary, control_figures)
     metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
     title = escape(f"HIL run {summary.profile} {verdict}")
     return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{title}</title><style>{CSS}</style>"
             f"</head><body><h1>{title}</h1>{head}{info}<h2>Criteria</h2>{_criteria_table(summary)}{_faults(summary)}"
-            f"<h2>Figures</h2>{figs}{_attitude(summary, attitude_figures)}<h2>Metrics</h2>{metrics}{_metadata(rec)}"
+            f"<h2>Figures</h2>{figs}<h2>Metrics</h2>{metrics}{_metadata(rec)}"
             "</body></html>")

@@ -8,6 +8,7 @@ from pathlib import Path
 from harness.report.collect import FigureData
 from harness.report.figures import all_figures
 from harness.report.figures_attitude import attitude_figures
+from harness.report.figures_control import control_figures
 from harness.report.html import RecordingInfo, render_html
 from harness.scoring import Summary
 
@@ -60,5 +61,6 @@ def write_reports(rec: RecordingInfo, summary: Summary, figures: FigureData, out
     paths["summary"].write_text(summary_json(summary))
     paths["junit"].write_bytes(junit_xml(summary))
     att = attitude_figures(figures) if figures.has_attitude else None
-    paths["report"].write_text(render_html(rec, summary, all_figures(figures), att))
+    ctl = control_figures(figures) if figures.control.seen else None
+    paths["report"].write_text(render_html(rec, summary, all_figures(figures), att, ctl))
     return paths

@@ -6,7 +6,7 @@ Metrics are computed after the warm-up window, MET >= start + warmup_s, where st
 start_met. A criterion whose metric is missing (None: the run holds no data for it) fails, and
 its name says so. A broken run never passes. Metric definitions: harness.scoring.timing,
 .counts and .attitude (attitude metrics after [scoring] attitude_warmup_s, default warmup_s,
-and only when the FSW published FSW_ATTITUDE).
+and only when the FSW published FSW_ATTITUDE), .control and .burn (closed-loop runs only).
 """
 from __future__ import annotations
 
@@ -16,11 +16,13 @@ from typing import Sequence
 
 import numpy as np
 
-from harness.profile import Criterion
+from harness.profile import ClosedLoopSection, Command, Criterion
 from harness.recording import Event
 from harness.recording.batch import RecordBatch
 from harness.scoring.attitude import AttitudeScore
 from harness.scoring.attitude_join import AttitudeJoiner
+from harness.scoring.commands import CommandTimeline
+from harness.scoring.control import ControlScore, control_rows
 from harness.scoring.counts import BurstScore, DriftScore, InterfaceScore, LinkScore, PacingScore
 from harness.scoring.faults import InjectedFault
 from harness.scoring.notes import CalibrationGap, notes
@@ -43,6 +45,8 @@ class ScoringSetup:
     seed: int | None = None
     faults: Sequence[InjectedFault] = ()     # what the profile injects (harness.scoring.faults)
     calibration: CalibrationGap | None = None   # loaded gyro calibration vs the true errors
+    closed_loop: ClosedLoopSection | None = None  # the profile's [closed_loop] (the EA spin command)
+    commands: Sequence[Command] = ()              # its ground-command timeline
 
 
 @dataclass
@@ -50,6 +54,7 @@ class Derived:
     """What scoring derived from one batch: the report's figures plot the same numbers."""
     frame: FrameJoin | None
     attitude: np.ndarray                   # harness.scoring.attitude_join.ROW rows
+    control: np.ndarray | None = None      # TRUTH_CONTROL rows of the batch (closed loop)
 
 
 def cpu_metrics(events: list[Event], sim_seconds: int) -> dict:
@@ -74,6 +79,8 @@ class Scorer:
         self.link, self.bursts, self.drift = LinkScore(), BurstScore(self.t0), DriftScore(self.t0)
         self.pacing = PacingScore()
         self.attitude = AttitudeScore(setup.start_met + warm)
+        self.timeline = CommandTimeline(setup.start_met, setup.closed_loop, setup.commands)
+        self.control = ControlScore(self.t0, self.timeline)
         self.sim_seconds = 0
         self.wall_first = self.wall_last = math.nan
 
@@ -89,9 +96,11 @@ class Scorer:
         self.pacing.add(b.pacing)
         rows = self.att_join.add(b)
         self.attitude.add(rows)
+        ctl = control_rows(b)
+        self.control.add(b, ctl, rows)
         first, last = b.wall_span                # wall span: first to last frame across the bus
         self.wall_first, self.wall_last = float(np.fmin(self.wall_first, first)), float(np.fmax(self.wall_last, last))
-        return Derived(frame, rows)
+        return Derived(frame, rows, ctl)
 
     @property
     def wall_seconds(self) -> float | None:
@@ -108,6 +117,7 @@ class Scorer:
         if attitude:
             m.update({"attitude_warmup_s": self.attitude_warmup_s,
                       "attitude_scored_from_met": self.setup.start_met + self.attitude_warmup_s, **attitude})
+        m.update(self.control.metrics())          # empty for an open-loop run
         return m
 
     def summary(self, events: list[Event], complete: bool) -> Summary:

@@ -1,6 +1,6 @@
 PY ?= python3
 
-.PHONY: install test bench bench-80h fuzz dbc clean
+.PHONY: install test bench bench-80h bench-80h-closed fuzz dbc clean
 
 install:
 	$(PY) -m pip install -e '.[test]'
@@ -12,6 +12,8 @@ test:
 # second, link throughput, corrector accuracy); they assert nothing.
 bench:
 	$(PY) bench/realtime_factor.py --duration 3600
+	$(PY) bench/realtime_factor.py --profile profiles/ea_closed_loop.toml --duration 3600 --link serial canfd --fsw build47 build49
+	$(PY) bench/closed_loop_cost.py
 	$(PY) bench/fsw_cost.py
 	$(PY) bench/link_throughput.py
 	$(PY) bench/corrector_accuracy.py
@@ -20,6 +22,11 @@ bench:
 # factor, peak RSS of every process, MCAP bytes per simulated second.
 bench-80h:
 	$(PY) bench/bench_80h.py --fsw build49 ours build47
+
+# The same for the closed loop (profiles/ea_80h_closed_loop.toml: to MET 290,000, bias estimation
+# off, 4 h more), keeping the recordings and reports (Figs 2, 3, 12, 13) in out/80h-closed.
+bench-80h-closed:
+	$(PY) bench/bench_80h.py --profile profiles/ea_80h_closed_loop.toml --fsw build49 build47 --out out/80h-closed
 
 # Fuzz every decoder (serial stream, CAN FD, classic-CAN reassembly, Message.decode) with 10^6 cases
 # each: crashes, misdecodes (messages delivered that were never sent) and peak memory per decoder;

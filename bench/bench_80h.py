@@ -22,8 +22,8 @@ PROFILE = ROOT / "profiles" / "ea_80h.toml"
 SHORT_S = 4000.0     # the first hour and a little: a run within the profile's 3,600 s warm-up is refused
 
 
-def one(fsw: str, duration: float | None, out: Path) -> dict:
-    args = ["run", str(PROFILE), "--fsw", fsw, "--out", str(out / "run"), "--no-progress"]
+def one(fsw: str, duration: float | None, out: Path, profile: Path = PROFILE) -> dict:
+    args = ["run", str(profile), "--fsw", fsw, "--out", str(out / "run"), "--no-progress"]
     if duration is not None:
         args += ["--duration", str(duration)]
     run = run_hil(*args)
@@ -40,15 +40,16 @@ def one(fsw: str, duration: float | None, out: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fsw", nargs="+", default=["build49"])
+    parser.add_argument("--profile", type=Path, default=PROFILE, help="default: profiles/ea_80h.toml (open loop)")
     parser.add_argument("--duration", type=float, default=None, help="the long run's MET (default: the profile's)")
     parser.add_argument("--out", type=Path, help="keep the recordings here (default: a temporary folder)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         base = args.out or Path(tmp)
         for fsw in args.fsw:
-            short = one(fsw, SHORT_S, base / f"{fsw}-1h")
-            long = one(fsw, args.duration, base / f"{fsw}-80h")
-            print(f"{fsw}: profiles/ea_80h.toml, serial, virtual clock")
+            short = one(fsw, SHORT_S, base / f"{fsw}-1h", args.profile)
+            long = one(fsw, args.duration, base / f"{fsw}-80h", args.profile)
+            print(f"{fsw}: {args.profile.name}, serial, virtual clock")
             print(f"  {'':10s} {'sim s':>8s} {'wall s':>8s} {'x real':>7s} {'harness MB':>10s} {'FSW MB':>7s} "
                   f"{'report MB':>9s} {'report s':>8s} {'MCAP B/s':>9s}  verdict")
             for name, r in (("1 h", short), ("whole", long)):

@@ -219,7 +219,7 @@ class LinkSession:
         self._send_control(Stop(last_second), self.met)
         self._wait_for(lambda: not self.open, self.ack_timeout_s, f"ACK({last_second}) to STOP")
         self.recorder.event("stopped", self.met, last_second + 1, second=last_second, harness_cpu_s=time.process_time(),
-                            fsw_cpu_s=None if self.fsw is None else self.fsw.cpu_s)
+                            fsw_cpu_s=None if self.fsw is None else self.fsw.cpu_s, late_commands=self.late_commands)
 
     def finish(self) -> None:
         """Write every frame still open, as far as it got (a crash, a dead link, an interrupt)."""

@@ -137,8 +137,8 @@ METRICS: dict[str, Metric] = {
     "tcm_burn_time_s": Metric("s", "burn time T: last - first cycle end with a valve open, plus one cycle"),
     "tcm_burn_time_error_ms": Metric("ms", "T - target / (true |dV| / T): burn time beyond what the burn's mean "
                                      "true acceleration needed for the target"),
-    "tcm_dv_fsw_mm_s": Metric("mm/s", "FSW_CONTROL dv at the cut-off report - true |dV| at the end of that "
-                              "frame: the FSW's dV measurement error"),
+    "tcm_dv_fsw_mm_s": Metric("mm/s", "FSW_CONTROL dv at the cut-off report - true |dV| at the end of the "
+                              "cycle it cut off at (its cutoff_met): the FSW's dV measurement error"),
     # the FSW's loaded gyro calibration against the true errors (harness.scoring.notes)
     "gyro_calibration_gap_arcsec": Metric("arcsec", "largest |true - loaded| gyro misalignment du or dv"),
     "gyro_calibration_gap_ppm": Metric("ppm", "largest |true - loaded| gyro scale factor (symmetric or asymmetric)"),

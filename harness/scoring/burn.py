@@ -10,9 +10,10 @@ cycles from the first one's start to the last one's end.
   tcm_burn_time_error_ms  = (T - target / (true dV / T)) * 1000: T less the time the same mean
                             true acceleration needed for the target (positive: burned too long)
   tcm_dv_fsw_mm_s         = (FSW dv - true dV) * 1000, FSW dv from the first FSW_CONTROL that
-                            reports the cut-off (CONTROL_CUT_OFF or a finite cutoff_met), true dV
-                            |dv - dv_cmd| at the end of that message's major frame (the instant
-                            the FSW's integral refers to): the FSW's dV measurement error.
+                            reports the cut-off (its cutoff_met), true dV |dv - dv_cmd| at the
+                            end of the cycle it cut off at (the FSW stops integrating there; the
+                            valves' tail-off after it is in tcm_dv_error_mm_s): the FSW's dV
+                            measurement error.
 None where the run holds no such data (no valve opened, the run ended within BURN_SETTLE_S of
 the last open cycle, no cut-off reported).
 """
@@ -35,7 +36,7 @@ class BurnScore:
         self.dv_cmd: np.ndarray | None = None
         self.first_open = self.last_open = math.nan
         self.dv_end: np.ndarray | None = None
-        self.frame_end_dv: dict[int, np.ndarray] = {}        # second -> truth dv at its last cycle (burn only)
+        self.cycle_dv: dict[int, np.ndarray] = {}            # round(met * 50) -> truth dv then (burn only)
         self.fsw: FswControl | None = None
 
     def add(self, rows: np.ndarray, controls: list[FswControl]) -> None:
@@ -60,7 +61,7 @@ class BurnScore:
                 self.dv_end = dv[settled[0]].copy()
         inside = (met > b.met - 1.0) & (met <= b.until + 1.0)
         for m, v in zip(met[inside].tolist(), dv[inside]):
-            self.frame_end_dv[math.ceil(m - 1e-6) - 1] = v      # the frame (s, s + 1] ends at s + 1
+            self.cycle_dv[round(m / CYCLE_S)] = v
         for c in controls:
             cut = (c.flags & CONTROL_CUT_OFF) or math.isfinite(c.cutoff_met)
             if self.fsw is None and cut and c.second + 1 > b.met:
@@ -79,7 +80,8 @@ class BurnScore:
         time_error = span * (1.0 - target / true) * 1e3 if true and span is not None else None
         fsw = None
         if self.fsw is not None:
-            at = self._true_dv(self.frame_end_dv.get(int(self.fsw.second)))
+            at = self._true_dv(self.cycle_dv.get(round(self.fsw.cutoff_met / CYCLE_S))) \
+                if math.isfinite(self.fsw.cutoff_met) else None
             fsw = (float(self.fsw.dv) - at) * 1e3 if at is not None else None
         return {"tcm_dv_error_mm_s": (true - target) * 1e3 if true is not None else None,
                 "tcm_burn_time_s": span if true is not None else None,

@@ -1,0 +1,149 @@
+"""The closed loop end to end, run by `hil` as a user would: the paper's closed-loop observations
+must emerge from the models (AAS 06-086 Figs 9 and 13, the TCM's burn termination), judged
+against the dynamics' truth channels, over serial and CAN.
+
+Runs are shared per module: the TCM profile (160 s) per build, and the EA profile cut to 800 s
+(its 600 s warm-up, then the burst at ~675 s scored)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import netns
+from harness.profile import EA_SPIN_DEG_S
+from icd.messages import FswControl
+from run_tables import load
+
+ROOT = Path(__file__).parent.parent
+EA = ROOT / "profiles" / "ea_closed_loop.toml"
+TCM = ROOT / "profiles" / "tcm_closed_loop.toml"
+EA_DURATION = "800"
+
+
+def hil(profile: Path, fsw: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict, Path]:
+    done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(profile), "--fsw", fsw, "--out", str(out),
+                           "--no-progress", *extra], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    return done, json.loads((out / "summary.json").read_text()), out
+
+
+def failed(summary: dict) -> set[str]:
+    return {c["metric"] for c in summary["criteria"] if not c["passed"]}
+
+
+@pytest.fixture(scope="module")
+def ea_runs(tmp_path_factory):
+    return {fsw: hil(EA, fsw, tmp_path_factory.mktemp(f"ea-{fsw}"), "--duration", EA_DURATION)
+            for fsw in ("build47", "build49")}
+
+
+@pytest.fixture(scope="module")
+def tcm_runs(tmp_path_factory):
+    return {fsw: hil(TCM, fsw, tmp_path_factory.mktemp(f"tcm-{fsw}")) for fsw in ("build47", "build49")}
+
+
+def spin_deg_s(out: Path) -> tuple[np.ndarray, np.ndarray, object]:
+    run = load(out / "run.mcap")
+    control = np.concatenate([t.control for t in run.batch.truths])
+    return control["met"], np.degrees(control["rate"][:, 1]), run
+
+
+def bursts(run) -> list[tuple[float, float]]:
+    """(first, last) second with a stale or skipped pull, for each burst (gaps under 60 s join)."""
+    seconds = [t.second for t in run.batch.truths if t.pull_stale.any() or (t.pull_skipped > 0).any()]
+    out = []
+    for s in seconds:
+        if out and s - out[-1][1] < 60:
+            out[-1][1] = s
+        else:
+            out.append([s, s])
+    return [(a, b + 1.0) for a, b in out]
+
+
+@pytest.mark.slow
+def test_ea_closed_loop_fails_build47_on_the_dip_and_the_bias_and_passes_build49(ea_runs):
+    done, summary, _ = ea_runs["build47"]
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert failed(summary) >= {"spin_rate_dip_max_deg_s", "bias_error_max_deg_h"}
+    for c in summary["criteria"]:
+        if not c["passed"]:
+            assert c["name"] in done.stdout
+    done, summary, _ = ea_runs["build49"]
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert summary["metrics"]["wheel_commands_missing"] == 0 and summary["metrics"]["control_cycles"] == 200 * 50
+
+
+@pytest.mark.slow
+def test_fig9_dip_appears_at_every_burst_with_build47_and_not_with_build49(ea_runs):
+    """The true spin rate (truth, 50 Hz) in each burst and the 60 s after it: Build 4.7's
+    controller believes the skips' doubled rates and slows the spin, then recovers before the
+    next burst; Build 4.9's rate never leaves the command by more than its noise."""
+    for fsw, (low, recovered) in {"build47": (-5e-4, 5e-5), "build49": (-5e-5, 5e-5)}.items():
+        met, spin, run = spin_deg_s(ea_runs[fsw][2])
+        found = bursts(run)
+        assert len(found) >= 3
+        for first, last in found[:-1]:
+            inside = (met >= first) & (met <= last + 60.0)
+            dip = (spin[inside] - EA_SPIN_DEG_S).min()
+            if fsw == "build47":
+                assert dip < low, (first, dip)
+            else:
+                assert dip > low, (first, dip)
+            before_next = (met > last + 120.0) & (met < last + 150.0)
+            assert abs(np.median(spin[before_next]) - EA_SPIN_DEG_S) < recovered
+
+
+@pytest.mark.slow
+def test_each_cycles_command_acts_on_the_next_cycle(ea_runs):
+    """Lockstep: the motor torque the dynamics applied over cycle k + 1 is the WHEEL_CMD that
+    answered CYCLE k (nothing near the wheels' limits here, so nothing is clipped)."""
+    run = load(ea_runs["build49"][2] / "run.mcap")
+    commands = np.concatenate([r.wheel_cmds for r in run.batch.records if len(r.wheel_cmds)])
+    applied = np.concatenate([t.control for t in run.batch.truths])["wheel_torque"]
+    assert len(commands) == len(applied)
+    assert np.array_equal(applied[1:], commands["torque"][:-1].astype(float))
+    assert np.all(applied[0] == 0.0)                     # the first cycle flies before any command
+
+
+@pytest.mark.slow
+def test_tcm_fails_build47_on_the_dv_and_passes_build49(tcm_runs):
+    done, summary, _ = tcm_runs["build47"]
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "tcm_dv_error_mm_s" in failed(summary)
+    m = summary["metrics"]
+    # the over-burn is the dV Build 4.7's 50 Hz path dropped with the rejected samples
+    assert m["tcm_dv_error_mm_s"] > 50.0 and m["tcm_dv_fsw_mm_s"] == pytest.approx(-m["tcm_dv_error_mm_s"], abs=2.0)
+    done, summary, _ = tcm_runs["build49"]
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert abs(summary["metrics"]["tcm_dv_error_mm_s"]) < 2.0
+
+
+@pytest.mark.slow
+def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tmp_path):
+    if not netns.unshare_available():
+        pytest.skip("no private network namespace here for udp_multicast")
+    done, summary, _ = hil(TCM, "build49", tmp_path, "--link", "can")
+    assert done.returncode == 0, done.stdout + done.stderr
+    a, b = load(tcm_runs["build49"][2] / "run.mcap"), load(tmp_path / "run.mcap")
+    for name in ("wheel_cmds", "thruster_cmds", "samples"):
+        assert all(np.array_equal(getattr(x, name), getattr(y, name)) for x, y in zip(a.batch.records, b.batch.records))
+    ca = np.concatenate([t.control for t in a.batch.truths])
+    cb = np.concatenate([t.control for t in b.batch.truths])
+    assert ca.tobytes() == cb.tobytes()
+    assert [m.to_dict() for m in a.messages(FswControl)] == [m.to_dict() for m in b.messages(FswControl)]
+
+
+def test_closed_loop_realtime_answers_every_cycle_in_time(tmp_path):
+    done, summary, _ = hil(TCM, "build49", tmp_path, "--clock", "realtime", "--duration", "35")
+    assert done.returncode in (0, 1), done.stdout + done.stderr     # 35 s: no burn to score yet
+    run = load(tmp_path / "run.mcap")
+    stopped = [e for e in run.events if e.kind == "stopped"][-1]
+    assert stopped.details["late_commands"] <= 2                    # a host stall may cost a cycle
+    assert summary["metrics"]["wheel_commands_missing"] == 0
+    assert summary["metrics"]["control_cycles"] == 5 * 50
+    lag = np.concatenate([r.pacing["wall_lag"] for r in run.batch.records if len(r.pacing)])
+    assert np.nanmedian(lag) < 1e-3

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from harness import netns
-from harness.profile import EA_SPIN_DEG_S
+from harness.profile import EA_SPIN_DEG_S, load_profile
 from icd.messages import FswControl
 from run_tables import load
 
@@ -31,8 +31,10 @@ def hil(profile: Path, fsw: str, out: Path, *extra: str) -> tuple[subprocess.Com
     return done, json.loads((out / "summary.json").read_text()), out
 
 
-def failed(summary: dict) -> set[str]:
-    return {c["metric"] for c in summary["criteria"] if not c["passed"]}
+def failed(summary: dict, profile: Path) -> set[str]:
+    """The metrics of the criteria that failed (summary.json names criteria; the profile maps names to metrics)."""
+    names = {c["name"] for c in summary["criteria"] if not c["passed"]}
+    return {c.metric for c in load_profile(profile).criteria if c.label in names}
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +70,7 @@ def bursts(run) -> list[tuple[float, float]]:
 def test_ea_closed_loop_fails_build47_on_the_dip_and_the_bias_and_passes_build49(ea_runs):
     done, summary, _ = ea_runs["build47"]
     assert done.returncode == 1, done.stdout + done.stderr
-    assert failed(summary) >= {"spin_rate_dip_max_deg_s", "bias_error_max_deg_h"}
+    assert failed(summary, EA) >= {"spin_rate_dip_max_deg_s", "bias_error_max_deg_h"}
     for c in summary["criteria"]:
         if not c["passed"]:
             assert c["name"] in done.stdout
@@ -113,7 +115,7 @@ def test_each_cycles_command_acts_on_the_next_cycle(ea_runs):
 def test_tcm_fails_build47_on_the_dv_and_passes_build49(tcm_runs):
     done, summary, _ = tcm_runs["build47"]
     assert done.returncode == 1, done.stdout + done.stderr
-    assert "tcm_dv_error_mm_s" in failed(summary)
+    assert "tcm_dv_error_mm_s" in failed(summary, TCM)
     m = summary["metrics"]
     # the over-burn is the dV Build 4.7's 50 Hz path dropped with the rejected samples
     assert m["tcm_dv_error_mm_s"] > 50.0 and m["tcm_dv_fsw_mm_s"] == pytest.approx(-m["tcm_dv_error_mm_s"], abs=2.0)

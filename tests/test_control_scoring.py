@@ -56,7 +56,7 @@ def test_a_known_dip_is_the_dip_and_dips_outside_ea_or_in_the_warm_up_are_not():
     cmds = [Command(at_s=300, mode="inertial"), Command(at_s=400, mode="ea")]
     _, m = _score(ControlRun(1200, rate), _setup(10.0, cmds))
     assert m["spin_rate_dip_max_deg_s"] == pytest.approx(0.002, abs=1e-9)
-    assert m["control_cycles"] == 50 * 1190 + 1
+    assert m["control_cycles"] == 50 * 1190           # seconds 10 .. 1199: the cycle ending at t0 is before it
     _, m = _score(ControlRun(1200, rate), _setup(10.0))          # no commands: all EA, the big dips count
     assert m["spin_rate_dip_max_deg_s"] == pytest.approx(0.05, abs=1e-9)
 

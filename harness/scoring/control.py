@@ -1,7 +1,7 @@
 """Closed-loop metrics, streamed (only for runs whose truth carries control rows; else none at all).
 
-Scored: control cycles ending at MET >= t0 (the IMU warm-up). "EA cycles": those inside the
-command timeline's EA windows (harness.scoring.commands). Spin rate w: true body rate about +Y,
+Scored: control cycles ending after MET t0 (the IMU warm-up; the cycle ending at t0 belongs to
+the second before it). "EA cycles": those inside the command timeline's EA windows (harness.scoring.commands). Spin rate w: true body rate about +Y,
 deg/s; the command c is [closed_loop] ea_spin_deg_s; s = sign(c) (+1 for c = 0).
   control_cycles                      scored cycles
   wheel_commands_missing              scored cycles no WHEEL_CMD (second, cycle) answered
@@ -76,7 +76,7 @@ class ControlScore:
             return
         self.seen = True
         met = rows["met"]
-        scored = met >= self.t0
+        scored = met > self.t0
         ea = scored & self.timeline.in_ea(met)
         w = np.degrees(rows["rate"][:, 1])
         self.cycles += int(scored.sum())
@@ -105,7 +105,7 @@ class ControlScore:
                 self._answered.update(keys.tolist())
             t = r.truth
             if t is not None and t.control is not None:
-                k = np.flatnonzero(t.control["met"] >= self.t0)
+                k = np.flatnonzero(t.control["met"] > self.t0)
                 self._need.update((int(t.second) * CONTROL_HZ + k).tolist())
                 newest = int(t.second)
         matched = self._need & self._answered

@@ -93,6 +93,9 @@ class RecordedDownlink:
         except (KeyError, ValueError) as err:
             raise ReplayError(f"{self.path}: run metadata without a usable {err}") from None
         self.nominal: Profile = parse_profile(text, meta.get("profile_path") or str(self.path))
+        if self.nominal.closed_loop is not None:
+            raise ReplayError(f"{self.path}: a closed-loop recording cannot be replayed: its downlink followed the "
+                              "recorded FSW's commands (run the profile with the new FSW instead)")
         self.profile, _ = disperse(self.nominal, self.seed)
         self.metadata = {"replay_of": str(self.path), "replay_of_fsw": meta.get("fsw", "")}
         self.faults = RecordedFaults(self.path)

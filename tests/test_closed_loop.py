@@ -7,6 +7,7 @@ Runs are shared per module: the TCM profile (160 s) per build, and the EA profil
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,9 @@ import numpy as np
 import pytest
 
 from harness import netns
+from harness.options import RunOptions
 from harness.profile import EA_SPIN_DEG_S, load_profile
+from harness.runner import run
 from icd.messages import FswControl
 from run_tables import load
 
@@ -149,3 +152,19 @@ def test_closed_loop_realtime_answers_every_cycle_in_time(tmp_path):
     assert summary["metrics"]["control_cycles"] == 5 * 50
     lag = np.concatenate([r.pacing["wall_lag"] for r in run.batch.records if len(r.pacing)])
     assert np.nanmedian(lag) < 1e-3
+
+
+def test_replay_refuses_a_closed_loop_recording(tcm_runs, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "harness.cli", "replay", str(tcm_runs["build49"][2] / "run.mcap"),
+                           "--fsw", "build47", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2 and "closed-loop recording cannot be replayed" in done.stderr
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="gcc/make not installed")
+def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_command(tmp_path):
+    """The C example answers SYNC only: the harness waits for WHEEL_CMD, then ends the run (exit 3)."""
+    subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "c_fsw"), f"O={tmp_path}", "CC=gcc"], check=True)
+    result = run(load_profile(TCM), RunOptions(fsw=str(tmp_path / "minimal_fsw"), out_dir=tmp_path / "run",
+                                               progress=False, ack_timeout_s=2.0))
+    assert result.exit_code == 3 and "WHEEL_CMD(10000, cycle 0)" in result.broken_detail, result.broken_detail

@@ -19,7 +19,7 @@ from harness import netns
 from harness.options import RunOptions
 from harness.profile import EA_SPIN_DEG_S, load_profile
 from harness.runner import run
-from icd.messages import FswControl
+from icd.messages import FswAttitude, FswControl
 from run_tables import load
 
 ROOT = Path(__file__).parent.parent
@@ -168,3 +168,25 @@ def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_com
     result = run(load_profile(TCM), RunOptions(fsw=str(tmp_path / "minimal_fsw"), out_dir=tmp_path / "run",
                                                progress=False, ack_timeout_s=2.0))
     assert result.exit_code == 3 and "WHEEL_CMD(10000, cycle 0)" in result.broken_detail, result.broken_detail
+
+
+@pytest.mark.slow
+def test_bias_estimation_off_zeroes_the_estimate_and_the_true_spin_follows(tmp_path):
+    """Fig 3's end, on a short run: after the ground command the estimate is zero (and stays), and
+    the controller then holds "IMU rate - 0" at the command, so the true spin settles at the
+    command less the true body bias about +Y (truth), within the gyro noise."""
+    text = EA.read_text() + "\n[[commands]]\nat_s = 610.0\nbias_estimation = false\n"
+    profile = tmp_path / "ea_bias_off.toml"
+    profile.write_text(text)
+    done, summary, out = hil(profile, "build47", tmp_path / "run", "--duration", "680")
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    met, spin, run = spin_deg_s(out)
+    after = [m for m in run.messages(FswControl) if m.second >= 10000 + 609]
+    assert after and all(not m.flags & 0x01 for m in after)                   # CONTROL_BIAS_ESTIMATION cleared
+    assert all(m.bias == (0.0, 0.0, 0.0) for m in run.messages(FswAttitude) if m.second >= 10000 + 609)
+    # the command is due at MET 10610.0: the cycle ending then is the last of second 10609
+    before = [m.bias[1] for m in run.messages(FswAttitude) if 10000 + 550 <= m.second < 10000 + 609]
+    assert min(before) > 0.1                                                  # it was estimating ~0.2 deg/h
+    true_bias_y = run.batch.truths[-1].bias_body_deg_h[1] / 3600.0           # deg/s
+    settled = (met > 10000 + 650) & (met < 10000 + 672)                       # before the next burst
+    assert np.mean(spin[settled]) == pytest.approx(EA_SPIN_DEG_S - true_bias_y, abs=2e-6)

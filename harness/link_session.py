@@ -36,7 +36,7 @@ UPLINK_LIMIT_BYTES = 1 << 18   # per major frame: ~60x a normal second's uplink;
 SERIAL_PARTIAL_LIMIT = 1 << 12  # serial bytes without a delimiter kept as one chunk before cutting
 TRACKER_BY_ID = {can_id: name for name, can_id in TRACKER_CAN_IDS.items()}
 TYPES = message_types_by_id()
-BULK_UP = (FswSample.CAN_ID, WheelCommand.CAN_ID, ThrusterCommand.CAN_ID)   # collected as records, not one by one
+BULK_UP = frozenset((FswSample.CAN_ID, WheelCommand.CAN_ID, ThrusterCommand.CAN_ID))   # collected as records, not one by one
 COMMAND_MARGIN_S = 0.002       # realtime: a command must arrive this long before the next cycle's first pull
 
 
@@ -313,25 +313,28 @@ class LinkSession:
                 self._partial = b""
             ids = [-1] * len(datas)
         got = self._decoder.feed_batch(ids, datas)
+        kinds = got.can_id.tolist()          # a closed-loop cycle brings one or two: lists beat numpy here
         frame_at = message_at = 0
-        self._note_commands(got)
-        for i in np.flatnonzero(~np.isin(got.can_id, BULK_UP)).tolist():
+        self._note_commands(kinds, got.messages)
+        for i, kind in enumerate(kinds):
+            if kind in BULK_UP:
+                continue
             k = int(got.frame[i])
-            target = self._take(ids, datas, got, frame_at, k + 1, message_at, i, wall)
+            target = self._take(ids, datas, got.messages, kinds, frame_at, k + 1, message_at, i, wall)
             frame_at, message_at = k + 1, i + 1
-            self._on_message(target, int(got.can_id[i]), got.messages[i])
-        self._take(ids, datas, got, frame_at, len(datas), message_at, len(got), wall)
+            self._on_message(target, kind, got.messages[i])
+        self._take(ids, datas, got.messages, kinds, frame_at, len(datas), message_at, len(kinds), wall)
 
-    def _note_commands(self, got) -> None:
-        """The latest WHEEL_CMD (and THRUSTER_CMD) heard: what the closed loop waits for."""
-        wheel = np.flatnonzero(got.can_id == WheelCommand.CAN_ID)
-        if len(wheel):
-            self.wheel_cmd = WheelCommand.decode(got.messages[int(wheel[-1])])
-            thrust = np.flatnonzero(got.can_id == ThrusterCommand.CAN_ID)
-            if len(thrust) and thrust[-1] < wheel[-1]:
-                self.thruster_cmd = ThrusterCommand.decode(got.messages[int(thrust[-1])])
+    def _note_commands(self, kinds: list[int], messages: list[bytes]) -> None:
+        """The latest WHEEL_CMD (and the THRUSTER_CMD before it) heard: what the closed loop waits for."""
+        if WheelCommand.CAN_ID not in kinds:
+            return
+        last = len(kinds) - 1 - kinds[::-1].index(WheelCommand.CAN_ID)
+        self.wheel_cmd = WheelCommand.decode(messages[last])
+        if ThrusterCommand.CAN_ID in kinds[:last]:
+            self.thruster_cmd = ThrusterCommand.decode(messages[last - 1 - kinds[last - 1::-1].index(ThrusterCommand.CAN_ID)])
 
-    def _take(self, ids, datas, got, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
+    def _take(self, ids, datas, messages, kinds, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
         """Frames f0:f1 and messages m0:m1 (bulk ones only: FSW_SAMPLE, WHEEL_CMD, THRUSTER_CMD) go to
         the receiving frame (returned)."""
         target = self.open[0] if self.open else self._orphans
@@ -341,11 +344,10 @@ class LinkSession:
                 raise self._babbling(target)
             target.up.add(ids[f0:f1], datas[f0:f1], self._uplink_met(), wall)
         if m1 > m0:
-            kinds = got.can_id[m0:m1]
-            if (kinds == FswSample.CAN_ID).all():
-                target.samples += got.messages[m0:m1]
+            if kinds[m0:m1].count(FswSample.CAN_ID) == m1 - m0:
+                target.samples += messages[m0:m1]        # the usual block: a second's FSW_SAMPLEs
             else:
-                for kind, data in zip(kinds.tolist(), got.messages[m0:m1]):
+                for kind, data in zip(kinds[m0:m1], messages[m0:m1]):
                     (target.samples if kind == FswSample.CAN_ID else
                      target.wheel_cmds if kind == WheelCommand.CAN_ID else target.thruster_cmds).append(data)
         return target

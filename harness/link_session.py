@@ -326,13 +326,15 @@ class LinkSession:
         self._take(ids, datas, got.messages, kinds, frame_at, len(datas), message_at, len(kinds), wall)
 
     def _note_commands(self, kinds: list[int], messages: list[bytes]) -> None:
-        """The latest WHEEL_CMD (and the THRUSTER_CMD before it) heard: what the closed loop waits for."""
-        if WheelCommand.CAN_ID not in kinds:
-            return
-        last = len(kinds) - 1 - kinds[::-1].index(WheelCommand.CAN_ID)
-        self.wheel_cmd = WheelCommand.decode(messages[last])
-        if ThrusterCommand.CAN_ID in kinds[:last]:
-            self.thruster_cmd = ThrusterCommand.decode(messages[last - 1 - kinds[last - 1::-1].index(ThrusterCommand.CAN_ID)])
+        """The latest WHEEL_CMD and THRUSTER_CMD heard (each may come in a read of its own, on CAN):
+        what the closed loop waits for."""
+        for cls in (ThrusterCommand, WheelCommand):
+            if cls.CAN_ID in kinds:
+                command = cls.decode(messages[len(kinds) - 1 - kinds[::-1].index(cls.CAN_ID)])
+                if cls is WheelCommand:
+                    self.wheel_cmd = command
+                else:
+                    self.thruster_cmd = command
 
     def _take(self, ids, datas, messages, kinds, f0: int, f1: int, m0: int, m1: int, wall: float) -> _Open:
         """Frames f0:f1 and messages m0:m1 (bulk ones only: FSW_SAMPLE, WHEEL_CMD, THRUSTER_CMD) go to

@@ -135,7 +135,8 @@ def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tmp_pat
     assert done.returncode == 0, done.stdout + done.stderr
     a, b = load(tcm_runs["build49"][2] / "run.mcap"), load(tmp_path / "run.mcap")
     for name in ("wheel_cmds", "thruster_cmds", "samples"):
-        assert all(np.array_equal(getattr(x, name), getattr(y, name)) for x, y in zip(a.batch.records, b.batch.records))
+        assert all(getattr(x, name).tobytes() == getattr(y, name).tobytes()       # bytes: NaN rates compare equal
+                   for x, y in zip(a.batch.records, b.batch.records))
     ca = np.concatenate([t.control for t in a.batch.truths])
     cb = np.concatenate([t.control for t in b.batch.truths])
     assert ca.tobytes() == cb.tobytes()

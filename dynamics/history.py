@@ -65,6 +65,7 @@ class TruthHistory:
         self.t: list[float] = [t0]
         self.rows: list[tuple] = [row0]
         self.forces: list[tuple[float, tuple, tuple]] = [(t0, (0.0,) * 3, (0.0,) * 3)]  # t, a_B, its integral at t
+        self._force_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # _cm's, until forces change
 
     def add(self, t: float, row: tuple) -> None:
         self.t.append(t)
@@ -79,6 +80,7 @@ class TruthHistory:
         self.forces.append((t, accel_b, tuple(v + a * (t - t_prev) for v, a in zip(v_prev, a_prev))))
         while len(self.forces) > 2 and self.forces[1][0] <= self.t[0]:
             del self.forces[0]               # governs only times before the kept history
+        self._force_arrays = None
 
     def state(self) -> tuple:
         return self.omega0.copy(), list(self.t), list(self.rows), list(self.forces)
@@ -86,15 +88,23 @@ class TruthHistory:
     def restore(self, saved: tuple) -> None:
         omega0, t, rows, forces = saved
         self.omega0, self.t, self.rows, self.forces = omega0.copy(), list(t), list(rows), list(forces)
+        self._force_arrays = None
 
-    def sample(self, met) -> SampledTruth:
-        t = np.atleast_1d(np.asarray(met, float))
-        if len(t) and (t.min() < self.t[0] or t.max() > self.t[-1]):
+    def _window(self, t_min: float, t_max: float) -> tuple[int, int]:
+        """The rows [lo, hi) the samples in [t_min, t_max] interpolate between."""
+        if t_min < self.t[0] or t_max > self.t[-1]:
             raise ValueError(f"sample times must lie in [{self.t[0]}, {self.t[-1]}] (history and integrated span)")
         if len(self.t) < 2:
             raise ValueError("no cycle integrated yet")
-        lo = min(max(0, bisect.bisect_right(self.t, t.min()) - 1), len(self.t) - 2) if len(t) else 0   # rows needed
-        hi = max(lo + 2, bisect.bisect_left(self.t, t.max()) + 1) if len(t) else lo + 2
+        lo = min(max(0, bisect.bisect_right(self.t, t_min) - 1), len(self.t) - 2)
+        return lo, max(lo + 2, bisect.bisect_left(self.t, t_max) + 1)
+
+    def sample(self, met) -> SampledTruth:
+        t = np.atleast_1d(np.asarray(met, float))
+        if len(t):
+            lo, hi = self._window(float(t.min()), float(t.max()))
+        else:
+            lo, hi = self._window(self.t[0], self.t[0]) if len(self.t) < 2 else (0, 2)
         times, rows = np.array(self.t[lo:hi]), np.array(self.rows[lo:hi])
         k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
         dt = times[k + 1] - times[k]
@@ -115,8 +125,57 @@ class TruthHistory:
 
     def _cm(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """CoM specific force (body) and its exact integral at t: piecewise constant / linear."""
-        tb = np.array([f[0] for f in self.forces])
-        a = np.array([f[1] for f in self.forces], float).reshape(-1, 3)
-        v = np.array([f[2] for f in self.forces], float).reshape(-1, 3)
+        if self._force_arrays is None:
+            self._force_arrays = (np.array([f[0] for f in self.forces]),
+                                  np.array([f[1] for f in self.forces], float).reshape(-1, 3),
+                                  np.array([f[2] for f in self.forces], float).reshape(-1, 3))
+        tb, a, v = self._force_arrays
         j = np.clip(np.searchsorted(tb, t, side="right") - 1, 0, len(tb) - 1)
         return a[j], v[j] + a[j] * (t - tb[j])[:, None]
+
+    # --- the few instants of one control cycle, in plain floats -----------------------------------
+    # The closed loop samples ~2 instants per 50 Hz cycle for the S-SIRU; sample()'s ~40 numpy calls
+    # on 2-row arrays cost ~100x the arithmetic. kinematics() does sample()'s operations for omega,
+    # body angle, dv (and accel) one instant at a time in the same order on the same IEEE doubles,
+    # so its results are bit-identical (tests/test_closed_loop_golden.py); q is left to sample().
+    def kinematics(self, met: list[float], accel: bool = False) -> list[tuple]:
+        """Per instant: (omega_b, body_angle_b, dv_imu_b, accel_imu_b or None) as float tuples."""
+        if not met:
+            return []
+        lo, hi = self._window(min(met), max(met))
+        r, omega0 = tuple(self.r.tolist()), tuple(self.omega0.tolist())
+        return [self._kinematics_at(t, min(max(bisect.bisect_right(self.t, t) - 1, lo), hi - 2), r, omega0, accel)
+                for t in met]
+
+    def _kinematics_at(self, t: float, k: int, r: tuple, omega0: tuple, with_accel: bool) -> tuple:
+        t0, t1, r0, r1 = self.t[k], self.t[k + 1], self.rows[k], self.rows[k + 1]
+        dt = t1 - t0
+        s = (t - t0) / dt
+        s2, s3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, 3 * s2 - 2 * s3, (s3 - s2) * dt
+        w0, w1 = r0[W:W + 3], r1[W:W + 3]
+        g0, g1 = _cross3(w0, _cross3(w0, r)), _cross3(w1, _cross3(w1, r))
+        omega = tuple(a + s * (b - a) for a, b in zip(w0, w1))
+        th = tuple(h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
+                   for y0, y1, d0, d1 in zip(r0[TH:TH + 3], r1[TH:TH + 3], w0, w1))
+        c = tuple(h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1 for y0, y1, d0, d1 in zip(r0[C:C + 3], r1[C:C + 3], g0, g1))
+        a_cm, v_cm = self._cm_at(t)
+        rel = _cross3(tuple(w - w_0 for w, w_0 in zip(omega, omega0)), r)
+        dv = tuple(v + x + y for v, x, y in zip(v_cm, rel, c))
+        acc = None
+        if with_accel:
+            wdot = tuple((b - a) / dt for a, b in zip(w0, w1))
+            acc = tuple(a + x + y for a, x, y in zip(a_cm, _cross3(wdot, r), _cross3(omega, _cross3(omega, r))))
+        return omega, th, dv, acc
+
+    def _cm_at(self, t: float) -> tuple[tuple, tuple]:
+        tb = [f[0] for f in self.forces] if len(self.forces) > 1 else None
+        j = 0 if tb is None else min(max(bisect.bisect_right(tb, t) - 1, 0), len(tb) - 1)
+        t_b, a, v = self.forces[j]
+        return tuple(map(float, a)), tuple(float(x) + float(y) * (t - t_b) for x, y in zip(v, a))
+
+
+
+def _cross3(a, b) -> tuple[float, float, float]:
+    """a x b of two 3-sequences of floats, as _cross does it."""
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]

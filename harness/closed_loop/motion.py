@@ -10,6 +10,7 @@ unless a.w changes sign within 20 ms).
 from __future__ import annotations
 
 import bisect
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -18,6 +19,15 @@ from dynamics import Dynamics, SampledTruth
 from dynamics.rigid_body import TH, W
 
 EXTRAPOLATE_S = 0.005
+FEW_INSTANTS = 8        # up to this many instants, body_rate/body_angle/dv_imu take the plain-float path
+
+
+@dataclass
+class _Kinematics:
+    """What the S-SIRU reads (no attitude): SampledTruth's omega_b, body_angle_b, dv_imu_b."""
+    omega_b: np.ndarray
+    body_angle_b: np.ndarray
+    dv_imu_b: np.ndarray
 
 
 class DynamicsMotion:
@@ -26,13 +36,13 @@ class DynamicsMotion:
         first = dyn.sample([self.start]) if dyn.k else None
         self.q0 = np.array(dyn.y[:4], float) if first is None else first.q_bi[0]
         self.w0 = np.array(dyn.y[W:W + 3], float)
-        self._cache: tuple[bytes, SampledTruth] | None = None
+        self._cache: tuple[bytes, SampledTruth | _Kinematics] | None = None   # the last instants asked
         self._abs: dict[bytes, list] = {}       # axes -> [cycles folded, |a.theta| at that cycle end]
 
     # --- the truth at instants t -------------------------------------------------------------
     def _sample(self, t: np.ndarray) -> SampledTruth:
         key = t.tobytes()
-        if self._cache is not None and self._cache[0] == key:
+        if self._cache is not None and self._cache[0] == key and isinstance(self._cache[1], SampledTruth):
             return self._cache[1]
         end = self.dyn.met
         if len(t) and t.max() > end + EXTRAPOLATE_S:
@@ -48,6 +58,30 @@ class DynamicsMotion:
         self._cache = (key, s)
         return s
 
+    def _kinematics(self, t: np.ndarray) -> SampledTruth | _Kinematics:
+        """_sample()'s omega, body angle and dv. For the S-SIRU's ~2 instants per control cycle
+        in plain floats (TruthHistory.kinematics: the same operations, bit-identical), for more
+        instants or before the first cycle _sample() itself."""
+        key = t.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        if len(t) > FEW_INSTANTS or not self.dyn.k or not len(t):
+            return self._sample(t)
+        met, end, start = t.tolist(), self.dyn.met, self.start
+        if max(met) > end + EXTRAPOLATE_S:
+            raise ValueError(f"truth asked at MET {max(met):.6f}, beyond the dynamics' {end:.6f}")
+        inside = [min(max(x, start), end) for x in met]
+        dt = [x - y for x, y in zip(met, inside)]      # < 0 in the pre-roll, > 0 just past the end
+        off = any(dt)
+        rows = self.dyn.history.kinematics(inside, accel=off)
+        omega, theta, dv = [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+        if off:                     # as _sample(): every row, dt = 0 ones too
+            theta = [tuple(a + w * d for a, w in zip(th, om)) for th, om, d in zip(theta, omega, dt)]
+            dv = [tuple(v + a * d for v, a in zip(x, r[3])) for x, r, d in zip(dv, rows, dt)]
+        out = _Kinematics(np.array(omega), np.array(theta), np.array(dv))
+        self._cache = (key, out)
+        return out
+
     def _initial(self, t: np.ndarray) -> SampledTruth:
         """Before the first cycle: the initial state at every instant (t is clipped to the start)."""
         n, zeros = len(t), np.zeros((len(t), 3))
@@ -55,16 +89,16 @@ class DynamicsMotion:
                             zeros.copy())
 
     def body_rate(self, t) -> np.ndarray:
-        return self._sample(np.atleast_1d(np.asarray(t, float))).omega_b
+        return self._kinematics(np.atleast_1d(np.asarray(t, float))).omega_b
 
     def body_angle(self, t) -> np.ndarray:
-        return self._sample(np.atleast_1d(np.asarray(t, float))).body_angle_b
+        return self._kinematics(np.atleast_1d(np.asarray(t, float))).body_angle_b
 
     def attitude(self, t) -> Rotation:
         return Rotation.from_quat(self._sample(np.atleast_1d(np.asarray(t, float))).q_bi)
 
     def dv_imu(self, t) -> np.ndarray:
-        return self._sample(np.atleast_1d(np.asarray(t, float))).dv_imu_b
+        return self._kinematics(np.atleast_1d(np.asarray(t, float))).dv_imu_b
 
     def axis_angle(self, t, axes: np.ndarray, absolute: bool = False) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, float))

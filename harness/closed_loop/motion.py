@@ -104,31 +104,51 @@ class DynamicsMotion:
         t = np.atleast_1d(np.asarray(t, float))
         axes = np.asarray(axes, float)
         signed = self.body_angle(t) @ axes.T
-        if not absolute:
-            return signed
-        ends, theta_ends, folded = self._fold(axes, float(t.min()))
-        k = np.clip(np.searchsorted(ends, t, side="right") - 1, 0, len(ends) - 1)   # the cycle t is in
-        nxt = np.minimum(k + 1, len(ends) - 1)
-        sign = np.sign((theta_ends[nxt] - theta_ends[k]) @ axes.T)
-        sign = np.where((nxt == k)[:, None], np.sign(self.body_rate(t) @ axes.T), sign)
-        out = folded[k] + sign * (signed - theta_ends[k] @ axes.T)
+        return self._absolute(t, axes, signed) if absolute else signed
+
+    # The S-SIRU asks for ~2 instants per control cycle: _absolute and _fold work in plain floats,
+    # except the projections on the axes, which stay numpy matmuls of the same shapes as before
+    # (BLAS rounds a one-row product and a several-row one differently: same calls, same bits).
+    def _absolute(self, t: np.ndarray, axes: np.ndarray, signed: np.ndarray) -> np.ndarray:
+        """The integral of |a.w| at t: folded up to the cycle end before t, plus the signed angle
+        since then with the sign of a.dtheta over that cycle (of a.w past the last cycle)."""
+        met, at = t.tolist(), axes.T
+        ends, theta, folded = self._fold(axes, min(met))
+        last = len(ends) - 1
+        k = [min(max(bisect.bisect_right(ends, x) - 1, 0), last) for x in met]      # the cycle t is in
+        nxt = [min(i + 1, last) for i in k]
+        step = (np.array([[b - a for a, b in zip(theta[i], theta[j])] for i, j in zip(k, nxt)]) @ at).tolist()
+        if any(i == j for i, j in zip(k, nxt)):
+            rate = (self.body_rate(t) @ at).tolist()
+            step = [r if i == j else d for d, r, i, j in zip(step, rate, k, nxt)]
+        base = (np.array([theta[i] for i in k]) @ at).tolist()
+        out = np.array([[f + _sign(d) * (x - b) for f, d, x, b in zip(folded[i], di, xi, bi)]
+                        for i, di, xi, bi in zip(k, step, signed.tolist(), base)])
         pre = t < self.start
-        out[pre] = np.abs(self.w0 @ axes.T) * (t[pre] - self.start)[:, None]
+        if pre.any():
+            out[pre] = np.abs(self.w0 @ axes.T) * (t[pre] - self.start)[:, None]
         return out
 
-    def _fold(self, axes: np.ndarray, t_min: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _fold(self, axes: np.ndarray, t_min: float) -> tuple[list[float], list[tuple], list[list[float]]]:
         """The recent cycle ends (from the one before t_min and the last one folded), the body angles
         there, and the integral of |a.w| up to each (carried from call to call)."""
         h = self.dyn.history
         key = axes.tobytes()
-        state = self._abs.setdefault(key, [h.t[0], np.zeros(axes.shape[0])])   # the run's start
+        state = self._abs.setdefault(key, [h.t[0], [0.0] * axes.shape[0]])   # the run's start
         t_done, value = state
         lo = max(0, min(bisect.bisect_right(h.t, t_min) - 1, bisect.bisect_left(h.t, t_done)))
-        ends = np.array(h.t[lo:])
-        theta = np.array([row[TH:TH + 3] for row in h.rows[lo:]])
-        steps = np.abs(np.diff(theta, axis=0) @ axes.T)
-        cum = np.vstack([np.zeros((1, axes.shape[0])), np.cumsum(steps, axis=0)])
-        j = int(np.searchsorted(ends, t_done))
-        folded = value + cum - cum[j]
+        ends = h.t[lo:]
+        theta = [row[TH:TH + 3] for row in h.rows[lo:]]
+        diffs = np.array([[b - a for a, b in zip(p, q)] for p, q in zip(theta, theta[1:])]).reshape(-1, 3)
+        cum = [[0.0] * axes.shape[0]]
+        for row in (diffs @ axes.T).tolist():
+            cum.append([c + abs(x) for c, x in zip(cum[-1], row)] if len(cum) > 1 else [abs(x) for x in row])
+        cj = cum[bisect.bisect_left(ends, t_done)]
+        folded = [[v + c - d for v, c, d in zip(value, row, cj)] for row in cum]
         state[0], state[1] = ends[-1], folded[-1]
         return ends, theta, folded
+
+
+def _sign(x: float) -> float:
+    """np.sign of a float."""
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0 * x)

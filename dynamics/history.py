@@ -10,6 +10,7 @@ exact; the IMU at r adds w' x r + w x (w x r), whose integral is (w(t) - w(t0)) 
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -167,6 +168,31 @@ class TruthHistory:
             wdot = tuple((b - a) / dt for a, b in zip(w0, w1))
             acc = tuple(a + x + y for a, x, y in zip(a_cm, _cross3(wdot, r), _cross3(omega, _cross3(omega, r))))
         return omega, th, dv, acc
+
+    def attitudes(self, met: list[float]) -> list[tuple[float, float, float, float]]:
+        """sample()'s q_bi at a few instants in plain floats (its operations in the same order;
+        math.sin/cos/sqrt are numpy's here, checked by tests/test_closed_loop_golden.py)."""
+        if not met:
+            return []
+        lo, hi = self._window(min(met), max(met))
+        return [self._attitude_at(t, min(max(bisect.bisect_right(self.t, t) - 1, lo), hi - 2)) for t in met]
+
+    def _attitude_at(self, t: float, k: int) -> tuple[float, float, float, float]:
+        t0, t1, r0, r1 = self.t[k], self.t[k + 1], self.rows[k], self.rows[k + 1]
+        dt = t1 - t0
+        s = (t - t0) / dt
+        s2, s3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, 3 * s2 - 2 * s3, (s3 - s2) * dt
+        th = [h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
+              for y0, y1, d0, d1 in zip(r0[TH:TH + 3], r1[TH:TH + 3], r0[W:W + 3], r1[W:W + 3])]
+        x, y, z = (a - b for a, b in zip(th, r0[TH:TH + 3]))        # _times_exp, one row
+        angle = math.sqrt(x * x + y * y + z * z)
+        k_ = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
+        e, es = (x * k_, y * k_, z * k_), math.cos(0.5 * angle)
+        qv, qs = r0[:3], r0[3]
+        cr = _cross3(qv, e)
+        q = (*(qs * a + es * b + c for a, b, c in zip(e, qv, cr)), qs * es - (qv[0] * e[0] + qv[1] * e[1] + qv[2] * e[2]))
+        return tuple(-v for v in q) if q[3] < 0 else q
 
     def _cm_at(self, t: float) -> tuple[tuple, tuple]:
         tb = [f[0] for f in self.forces] if len(self.forces) > 1 else None

@@ -95,7 +95,12 @@ class DynamicsMotion:
         return self._kinematics(np.atleast_1d(np.asarray(t, float))).body_angle_b
 
     def attitude(self, t) -> Rotation:
-        return Rotation.from_quat(self._sample(np.atleast_1d(np.asarray(t, float))).q_bi)
+        t = np.atleast_1d(np.asarray(t, float))
+        if 0 < len(t) <= FEW_INSTANTS and self.dyn.k and self.start <= t.min() and t.max() <= self.dyn.met:
+            # a tracker epoch (10 Hz): the plain-float q of _sample() (bit-identical), no extrapolation
+            self._cache = None          # as _sample() would have replaced it
+            return Rotation.from_quat(np.array(self.dyn.history.attitudes(t.tolist())))
+        return Rotation.from_quat(self._sample(t).q_bi)
 
     def dv_imu(self, t) -> np.ndarray:
         return self._kinematics(np.atleast_1d(np.asarray(t, float))).dv_imu_b

@@ -8,9 +8,13 @@ dv_imu(t) (the integral of the specific force at the IMU, body axes) gives
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from icd.geometry import ACCEL_AXES
 from icd.messages import ACCEL_LSB_M_S
+
+from devices.gyro_model import FEW_SAMPLES, Normals
 
 G0 = 9.80665
 UG = 1e-6 * G0   # micro-g -> m/s^2
@@ -28,6 +32,7 @@ class AccelModel:
         self.noise = section.noise_ug_rt_hz * UG                             # m/s^2/sqrt(Hz)
         self.counter_start = np.asarray(section.counter_start, float)
         self.rng = rng
+        self._normals = Normals(rng)
         self._t_first: float | None = None
         self._t_prev: float | None = None
         self._walk = np.zeros(4)
@@ -37,9 +42,13 @@ class AccelModel:
         t = np.asarray(t, float)
         if self._t_first is None:
             self._t_first = self._t_prev = float(t[0])
-        dt = np.diff(np.concatenate([[self._t_prev], t]))[:, None]
-        walk = self._walk + np.cumsum(self.noise * np.sqrt(dt) * self.rng.standard_normal((len(t), 4)), axis=0)
-        self._walk, self._t_prev = walk[-1], float(t[-1])
+        if len(t) <= FEW_SAMPLES:
+            walk = np.array(self._walk_few(t.tolist()))
+        else:
+            dt = np.diff(np.concatenate([[self._t_prev], t]))[:, None]
+            walk = np.asarray(self._walk, float) + np.cumsum(self.noise * np.sqrt(dt) * self._normals.take(4 * len(t))
+                                                             .reshape(-1, 4), axis=0)
+            self._walk, self._t_prev = walk[-1], float(t[-1])
         if self.truth is None:
             dv = self.sensed * (t - self._t_first)[:, None] + walk
         else:
@@ -48,3 +57,18 @@ class AccelModel:
                 self._dv_first = body[0].copy()
             dv = self.scale * ((body - self._dv_first) @ ACCEL_AXES.T) + self.bias * (t - self._t_first)[:, None] + walk
         return np.mod(np.floor(self.counter_start + dv / ACCEL_LSB_M_S), 65536).astype(np.uint16)
+
+    def _walk_few(self, t: list[float]) -> list[list[float]]:
+        """The velocity random walk at a few samples in plain floats (the closed loop's ~2 per
+        cycle): the numpy branch's operations in the same order, bit-identical."""
+        draws, noise = self._normals.take_list(4 * len(t)), float(self.noise)
+        walk0, cum, rows, t_prev = np.asarray(self._walk, float).tolist(), [0.0] * 4, [], self._t_prev
+        for i, ti in enumerate(t):
+            root = math.sqrt(ti - t_prev)
+            for a in range(4):
+                x = noise * root * draws[4 * i + a]
+                cum[a] = x if i == 0 else cum[a] + x
+            rows.append([w + c for w, c in zip(walk0, cum)])
+            t_prev = ti
+        self._walk, self._t_prev = rows[-1], float(t[-1])
+        return rows

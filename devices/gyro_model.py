@@ -24,6 +24,36 @@ from devices.motion import Motion
 
 ARCSEC = np.pi / (180.0 * 3600.0)
 DEG_H = np.pi / 180.0 / 3600.0          # deg/h -> rad/s
+FEW_SAMPLES = 8                         # up to this many samples per call, the noise in plain floats
+
+
+class Normals:
+    """One Generator's standard_normal stream, drawn ahead in blocks for callers that take a few
+    values at a time (the closed loop's S-SIRU takes ~2 samples per 50 Hz cycle: a Generator call
+    each costs more than the arithmetic). numpy's draws do not depend on the batch sizes, so the
+    values and their order are those of direct calls. take() (large batches: the open loop's
+    chunks) draws nothing ahead."""
+    BLOCK = 1024
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._ahead: list[float] = []
+        self._pos = 0
+
+    def take(self, n: int) -> np.ndarray:
+        """n values as an array: what was drawn ahead, then a direct call for the rest."""
+        if n <= len(self._ahead) - self._pos:
+            return np.array(self.take_list(n))
+        head, self._ahead, self._pos = self._ahead[self._pos:], [], 0
+        return np.concatenate([head, self.rng.standard_normal(n - len(head))]) if head else self.rng.standard_normal(n)
+
+    def take_list(self, n: int) -> list[float]:
+        if self._pos + n > len(self._ahead):
+            self._ahead = self._ahead[self._pos:] + self.rng.standard_normal(max(self.BLOCK, n)).tolist()
+            self._pos = 0
+        out = self._ahead[self._pos:self._pos + n]
+        self._pos += n
+        return out
 
 
 def misaligned_axes(misalignment_arcsec, axes: np.ndarray = GYRO_AXES) -> np.ndarray:
@@ -66,6 +96,7 @@ class GyroModel:
                                          math.inf if f.until_s is None else start_met + f.until_s)
                          for f in section.failures]
         self.rngs = rngs
+        self._normals = [Normals(g) for g in rngs]
         self._bias = np.asarray(section.bias_deg_h, float) * DEG_H       # rad/s, walks
         self._t_prev: float | None = None
         self._noise_angle = np.zeros(4)     # integral of bias + ARW walk since the first sample
@@ -92,15 +123,57 @@ class GyroModel:
 
     def _noise(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bias (n,4) rad/s and accumulated bias + ARW angle (n,4) rad at the samples."""
+        if len(t) <= FEW_SAMPLES:
+            bias, angle = self._noise_few(t.tolist())
+            return np.array(bias), np.array(angle)
         t_prev = t[0] if self._t_prev is None else self._t_prev
         dt = np.diff(np.concatenate([[t_prev], t]))[:, None]
-        draws = np.column_stack([g.standard_normal((len(t), 2)) for g in self.rngs]).reshape(len(t), 4, 2)
-        bias = self._bias + np.cumsum(self.brw * np.sqrt(dt) * draws[:, :, 1], axis=0)
-        prev_bias = np.vstack([self._bias, bias[:-1]])
+        draws = np.column_stack([g.take(2 * len(t)).reshape(-1, 2) for g in self._normals]).reshape(len(t), 4, 2)
+        bias0 = np.asarray(self._bias, float)
+        bias = bias0 + np.cumsum(self.brw * np.sqrt(dt) * draws[:, :, 1], axis=0)
+        prev_bias = np.vstack([bias0, bias[:-1]])
         step = 0.5 * (bias + prev_bias) * dt + self.arw * self._arw_factor(t) * np.sqrt(dt) * draws[:, :, 0]
-        angle = self._noise_angle + np.cumsum(step, axis=0)
+        angle = np.asarray(self._noise_angle, float) + np.cumsum(step, axis=0)
         self._bias, self._noise_angle, self._t_prev = bias[-1], angle[-1], float(t[-1])
         return bias, angle
+
+    def _noise_few(self, t: list[float]) -> tuple[list[list[float]], list[list[float]]]:
+        """_noise() of a few samples in plain floats: its operations in the same order (cumulative
+        sums from the first step, then added to the carried state), so bit-identical."""
+        n = len(t)
+        draws = [g.take_list(2 * n) for g in self._normals]          # per gyro: (ARW, bias walk) per sample
+        factor = self._arw_factor_list(t)
+        bias0, angle0 = np.asarray(self._bias, float).tolist(), np.asarray(self._noise_angle, float).tolist()
+        brw, arw = float(self.brw), float(self.arw)
+        t_prev = t[0] if self._t_prev is None else self._t_prev
+        bias_rows, angle_rows = [], []
+        walk, turned, prev = [0.0] * 4, [0.0] * 4, bias0
+        for i, ti in enumerate(t):
+            dt = ti - t_prev
+            root = math.sqrt(dt)
+            bias, angle = [], []
+            for g in range(4):
+                x = brw * root * draws[g][2 * i + 1]
+                walk[g] = x if i == 0 else walk[g] + x
+                b = bias0[g] + walk[g]
+                step = 0.5 * (b + prev[g]) * dt + arw * factor[i][g] * root * draws[g][2 * i]
+                turned[g] = step if i == 0 else turned[g] + step
+                bias.append(b)
+                angle.append(angle0[g] + turned[g])
+            bias_rows.append(bias)
+            angle_rows.append(angle)
+            t_prev, prev = ti, bias
+        self._bias, self._noise_angle, self._t_prev = bias_rows[-1], angle_rows[-1], float(t[-1])
+        return bias_rows, angle_rows
+
+    def _arw_factor_list(self, t: list[float]) -> list[list[float]]:
+        factor = [[1.0] * 4 for _ in t]
+        for f in self.failures:
+            if f.mode == "noisy":
+                for i, ti in enumerate(t):
+                    if f.met <= ti < f.end_met:
+                        factor[i][f.gyro] *= f.noise_factor
+        return factor
 
     def sample(self, t: np.ndarray) -> GyroSamples:
         """Counters at sample instants t (increasing, continuing the previous call's)."""

@@ -14,7 +14,8 @@ import numpy as np
 from icd.geometry import ACCEL_AXES
 from icd.messages import ACCEL_LSB_M_S
 
-from devices.gyro_model import FEW_SAMPLES, Normals
+from devices.gyro_model import FEW_SAMPLES
+from devices.normals import Normals
 
 G0 = 9.80665
 UG = 1e-6 * G0   # micro-g -> m/s^2

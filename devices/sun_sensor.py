@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from devices.normals import Normals
+
 SUNSHADE_MOUNT = tuple(Rotation.from_euler("x", 90.0, degrees=True).as_quat())   # +Z_S -> -Y_B
 
 
@@ -42,6 +44,7 @@ class SunSample:
 class SunSensor:
     def __init__(self, params: SunSensorParams, rng: np.random.Generator) -> None:
         self.p, self.rng = params, rng
+        self._normals = Normals(rng)        # measure_one() is called per 50 Hz cycle: draws taken ahead
         self.mount = Rotation.from_quat(params.mounting_q)
         self._head_rows = tuple(tuple(r) for r in self.mount.inv().as_matrix().tolist())
 
@@ -68,17 +71,18 @@ class SunSensor:
         norm = math.sqrt(hx * hx + hy * hy + hz * hz)
         hx, hy, hz = hx / norm, hy / norm, hz / norm
         alpha, beta = math.atan2(hx, hz), math.atan2(hy, hz)
-        na, nb = (self.rng.standard_normal((1, 2)) * math.radians(self.p.noise_deg))[0].tolist()
+        sigma = math.radians(self.p.noise_deg)
+        na, nb = (d * sigma for d in self._normals.take_list(2))
         fov, lsb = math.radians(self.p.fov_deg), math.radians(self.p.lsb_deg)
         valid = hz > 0 and abs(alpha) <= fov and abs(beta) <= fov
         if not valid:
             return 0, 0, False
-        return int(np.round((alpha + na) / lsb)), int(np.round((beta + nb) / lsb)), True
+        return round((alpha + na) / lsb), round((beta + nb) / lsb), True      # half to even, as np.round
 
     def measure(self, q_bi: np.ndarray, sun_i: np.ndarray) -> SunSample:
         """One sample per attitude row; sun_i is (3,) or one inertial direction per row."""
         alpha, beta, front = self.true_angles(q_bi, sun_i)
-        noise = self.rng.standard_normal((len(alpha), 2)) * np.radians(self.p.noise_deg)   # one draw per row
+        noise = self._normals.take(2 * len(alpha)).reshape(-1, 2) * np.radians(self.p.noise_deg)   # one draw per row
         fov = np.radians(self.p.fov_deg)
         valid = (front > 0) & (np.abs(alpha) <= fov) & (np.abs(beta) <= fov)
         lsb = np.radians(self.p.lsb_deg)

@@ -43,9 +43,9 @@ class CycleDownlink:
     commands: list[tuple[float, GroundCommand]]
 
 
-def _rotate_back(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _rotate_back(q: tuple, v: np.ndarray) -> np.ndarray:
     """R(q)^T v: an inertial vector in body axes (q_BI, scalar last)."""
-    x, y, z, w = q.tolist()
+    x, y, z, w = q
     m = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
@@ -128,24 +128,22 @@ class ClosedLoopScenario:
         return CycleDownlink(ids, messages, mets, data, due)
 
     def _record_truth(self, j: int, truth) -> None:
-        q = np.array(truth.q_bi)
-        q = -q if q[3] < 0 else q
-        rate = np.array(truth.omega_b)
-        speeds = np.array(truth.wheel_speed_rad_s)
+        """The cycle's control-truth row, Sun sensor and tachometer records (whole rows assigned at
+        once: a structured field assignment costs microseconds each)."""
+        q = tuple(truth.q_bi)
+        q = tuple(-v for v in q) if q[3] < 0 else q
+        rate, speeds = np.array(truth.omega_b), np.array(truth.wheel_speed_rad_s)
         sun_b = _rotate_back(q, self.sun_i)
-        row = self._control[j]
-        row["met"], row["q"], row["rate"], row["wheel_speed"] = truth.met, q, rate, speeds
-        row["wheel_torque"] = truth.wheel_torque_nm
-        row["wheel_momentum"] = (self.spin_inertia * (speeds + self.axes @ rate)) @ self.axes
-        row["sun_error"] = math.degrees(math.acos(min(1.0, max(-1.0, float(sun_b @ SUN_AXIS_B)))))
-        row["dv"] = truth.dv_inertial
-        row["valves"] = sum(1 << i for i, v in enumerate(truth.valves_open) if v)
+        momentum = (self.spin_inertia * (speeds + self.axes @ rate)) @ self.axes
+        sun_error = math.degrees(math.acos(min(1.0, max(-1.0, float(sun_b @ SUN_AXIS_B)))))
+        valves = sum(1 << i for i, v in enumerate(truth.valves_open) if v)
+        self._control[j] = (truth.met, q, truth.omega_b, truth.wheel_speed_rad_s, truth.wheel_torque_nm, momentum,
+                            sun_error, truth.dv_inertial, valves)
         alpha, beta, valid = self.sun_sensor.measure_one(q, self.sun_i)
         tach = self.dyn.read_tachometers()
         self._seq += 1
-        self._sun[j]["seq"], self._sun[j]["status"], self._sun[j]["alpha"], self._sun[j]["beta"] = \
-            self._seq & 0xFF, int(valid), alpha, beta
-        self._tach[j]["seq"], self._tach[j]["count"], self._tach[j]["speed"] = self._seq & 0xFF, tach.count, tach.speed_rad_s
+        self._sun[j] = (self._seq & 0xFF, int(valid), alpha, beta, 0)
+        self._tach[j] = (self._seq & 0xFF, 0, tach.count, tach.speed_rad_s, 0)
 
     def end(self) -> MajorFrame:
         """The second's MajorFrame, assembled from its cycles (call after cycle 49)."""

@@ -191,7 +191,8 @@ class TruthHistory:
         e, es = (x * k_, y * k_, z * k_), math.cos(0.5 * angle)
         qv, qs = r0[:3], r0[3]
         cr = _cross3(qv, e)
-        q = (*(qs * a + es * b + c for a, b, c in zip(e, qv, cr)), qs * es - (qv[0] * e[0] + qv[1] * e[1] + qv[2] * e[2]))
+        scalar = qs * es - (qv[0] * e[0] + qv[1] * e[1] + qv[2] * e[2])
+        q = (*(qs * a + es * b + c for a, b, c in zip(e, qv, cr)), scalar)
         return tuple(-v for v in q) if q[3] < 0 else q
 
     def _cm_at(self, t: float) -> tuple[tuple, tuple]:

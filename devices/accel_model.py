@@ -41,6 +41,8 @@ class AccelModel:
     def sample(self, t: np.ndarray) -> np.ndarray:
         """(n, 4) uint16 dV counters at sample instants t (increasing, continuing the last call)."""
         t = np.asarray(t, float)
+        if 0 < len(t) <= FEW_SAMPLES and self._t_first is not None and (self.truth is None or self._dv_first is not None):
+            return np.array(self.sample_few(t), np.uint16)
         if self._t_first is None:
             self._t_first = self._t_prev = float(t[0])
         if len(t) <= FEW_SAMPLES:
@@ -73,3 +75,20 @@ class AccelModel:
             t_prev = ti
         self._walk, self._t_prev = rows[-1], float(t[-1])
         return rows
+
+    def sample_few(self, t: np.ndarray) -> list[list[int]]:
+        """sample() of a few instants after the first call, in plain floats around the axis
+        projection (numpy's matmul, as sample()): its operations in the same order, the same counts."""
+        met = t.tolist()
+        walk = self._walk_few(met)
+        t_first = self._t_first
+        if self.truth is None:
+            sensed = self.sensed.tolist()
+            dv = [[f * (x - t_first) + w for f, w in zip(sensed, row)] for x, row in zip(met, walk)]
+        else:
+            proj = ((self.truth.dv_imu(t) - self._dv_first) @ ACCEL_AXES.T).tolist()
+            scale, bias = self.scale.tolist(), self.bias.tolist()
+            dv = [[s * p + b * (x - t_first) + w for s, p, b, w in zip(scale, prow, bias, row)]
+                  for x, prow, row in zip(met, proj, walk)]
+        start = self.counter_start.tolist()
+        return [[math.floor(c + v / ACCEL_LSB_M_S) % 65536 for c, v in zip(start, row)] for row in dv]

@@ -150,6 +150,9 @@ class GyroModel:
     def sample(self, t: np.ndarray) -> GyroSamples:
         """Counters at sample instants t (increasing, continuing the previous call's)."""
         t = np.asarray(t, float)
+        if 0 < len(t) <= FEW_SAMPLES and self._ref is not None:
+            counts, valid, bias = self.sample_few(t)
+            return GyroSamples(np.array(counts, np.uint16), np.array(valid, bool), np.array(bias))
         det = self._deterministic(t)
         if self._ref is None:
             self._ref = det[0].copy()
@@ -168,3 +171,31 @@ class GyroModel:
             if f.mode == "dead":
                 valid[failed, f.gyro] = False
         return GyroSamples(np.mod(counts, 65536).astype(np.uint16), valid, bias / DEG_H)
+
+    def sample_few(self, t: np.ndarray) -> tuple[list[list[int]], list[list[bool]], list[list[float]]]:
+        """sample() of a few instants (the closed loop's ~2 per 50 Hz cycle, after the first call)
+        in plain floats around the motion's axis projections: its operations in the same order,
+        so the same counts, valid bits and biases (deg/h), as lists."""
+        signed = self.motion.axis_angle(t, self.axes).tolist()
+        absolute = self.motion.axis_angle(t, self.axes, absolute=True).tolist()
+        bias, noise = self._noise_few(t.tolist())
+        ref, scale, asym, start = self._ref.tolist(), (1.0 + self.sf).tolist(), self.asf.tolist(), self.counter_start.tolist()
+        counts = [[float(math.floor(c + (a * x + b * y - r + z) / GYRO_LSB_RAD))
+                   for c, a, x, b, y, r, z in zip(start, scale, sx, asym, ax, ref, nz)]
+                  for sx, ax, nz in zip(signed, absolute, noise)]
+        met = t.tolist()
+        valid = [[True] * 4 for _ in met]
+        for k in sorted(range(len(self.failures)), key=lambda k: self.failures[k].met):
+            f = self.failures[k]
+            if f.mode == "noisy":
+                continue
+            before = [i for i, x in enumerate(met) if x < f.met]
+            if before:
+                self._frozen[k] = counts[before[-1]][f.gyro]
+            for i, x in enumerate(met):
+                if f.met <= x < f.end_met:
+                    counts[i][f.gyro] = self._frozen[k]
+                    if f.mode == "dead":
+                        valid[i][f.gyro] = False
+        return ([[int(c) % 65536 for c in row] for row in counts], valid,
+                [[b / DEG_H for b in row] for row in bias])

@@ -16,7 +16,7 @@ from icd.messages import (ACCEL_VALID_BITS, GYRO_VALID_BITS, IMU_COUNTS_PER_MESS
 
 from devices.accel_model import AccelModel
 from devices.clock import ImuClock
-from devices.gyro_model import GyroModel
+from devices.gyro_model import FEW_SAMPLES, GyroModel
 from devices.imu_codec import encode_imu
 from devices.motion import Motion
 
@@ -106,6 +106,9 @@ class Ssiru:
     def fill(self, batch: ImuBatch, rows: slice) -> None:
         """The gyro and accelerometer values of batch[rows] (in message order, after the rows before)."""
         sample = batch.sample_met[rows]
+        if 0 < len(sample) <= FEW_SAMPLES and self.gyros._ref is not None and self.accels._t_first is not None:
+            self._fill_few(batch, rows, sample)
+            return
         gyro = self.gyros.sample(sample)
         accel = self.accels.sample(sample)
         status, mode = self._status(gyro.valid)
@@ -113,3 +116,18 @@ class Ssiru:
                              accel)
         batch.gyro[rows], batch.accel[rows], batch.status[rows], batch.mode[rows] = gyro.counts, accel, status, mode
         batch.bias_deg_h[rows], batch.records[rows] = gyro.bias_deg_h, records
+
+    def _fill_few(self, batch: ImuBatch, rows: slice, sample: np.ndarray) -> None:
+        """fill() of the closed loop's ~2 messages per 50 Hz cycle: the models' plain-float paths,
+        status and mode as _status() computes them, the records by ImuMessage.encode() (byte-identical
+        to encode_imu: tests/test_ssiru.py) and one frombuffer, instead of ~30 numpy calls on 2 rows."""
+        counts, valid, bias = self.gyros.sample_few(sample)
+        accel = self.accels.sample_few(sample)
+        accel_ok = sum(ACCEL_VALID_BITS)
+        status = [sum(b for v, b in zip(row, GYRO_VALID_BITS) if v) + accel_ok for row in valid]
+        mode = [self._mode | MODE_BIT_OK if all(row) else self._mode for row in valid]
+        tags = np.mod(batch.count[rows], TIME_TAG_MODULUS).tolist()
+        encoded = b"".join(ImuMessage(q, st, m, tag, tuple(g), tuple(a)).encode()
+                           for q, st, m, tag, g, a in zip(batch.seq[rows].tolist(), status, mode, tags, counts, accel))
+        batch.gyro[rows], batch.accel[rows], batch.status[rows], batch.mode[rows] = counts, accel, status, mode
+        batch.bias_deg_h[rows], batch.records[rows] = bias, np.frombuffer(encoded, batch.records.dtype)

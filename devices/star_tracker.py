@@ -6,6 +6,7 @@ q = q_TI conj(q_BT_nominal): the nominal inertial-to-body quaternion. Time tag =
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,8 @@ from devices.motion import Motion
 
 ARCSEC = np.pi / (180.0 * 3600.0)
 RATE_HZ = 10
+FEW_EPOCHS = 8          # up to this many measurements per call, the quaternions in plain floats
+INT32 = (-(2**31), 2**31 - 1)
 
 
 @dataclass
@@ -48,6 +51,29 @@ def encode_quaternion(rot: Rotation) -> np.ndarray:
     return np.round(q / QUATERNION_LSB).astype(np.int64).clip(-(2**31), 2**31 - 1).astype(np.int32)
 
 
+# scipy's Rotation for one quaternion at a time, in plain floats: the closed loop measures one
+# epoch per tracker every 10 cycles, and five Rotation operations cost ~100x their arithmetic.
+# The formulas are scipy's (1.17: the product normalised, from_rotvec's series below 1e-3 rad);
+# tests/test_closed_loop_golden.py checks them against scipy bit for bit.
+def _normalized(q: tuple) -> tuple[float, float, float, float]:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q[0] / n, q[1] / n, q[2] / n, q[3] / n
+
+
+def compose_quat(p: tuple, q: tuple) -> tuple[float, float, float, float]:
+    """(Rotation.from_quat(p) * Rotation.from_quat(q)).as_quat() of two unit quaternions (scalar last)."""
+    c0, c1, c2 = p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]
+    return _normalized((p[3] * q[0] + q[3] * p[0] + c0, p[3] * q[1] + q[3] * p[1] + c1,
+                        p[3] * q[2] + q[3] * p[2] + c2, p[3] * q[3] - p[0] * q[0] - p[1] * q[1] - p[2] * q[2]))
+
+
+def rotvec_quat(v: tuple) -> tuple[float, float, float, float]:
+    """Rotation.from_rotvec(v).as_quat()."""
+    a = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    k = 0.5 - a * a / 48 + a * a * a * a / 3840 if a <= 1e-3 else math.sin(a / 2) / a
+    return k * v[0], k * v[1], k * v[2], math.cos(a / 2)
+
+
 def code_covariance(sigma_rad: np.ndarray, lsb: np.ndarray, bias: np.ndarray) -> np.ndarray:
     """raw = clip(round((sigma^2 - bias) / lsb), 0, 65535)."""
     return np.clip(np.round((sigma_rad ** 2 - bias) / lsb), 0, 65535).astype(np.uint16)
@@ -61,6 +87,8 @@ class StarTracker:
         self.true_alignment = self.nominal * Rotation.from_rotvec(np.asarray(section.misalignment_arcsec) * ARCSEC)
         cross, about = section.noise_cross_arcsec * ARCSEC, section.noise_about_arcsec * ARCSEC
         self.sigma = np.array([cross, cross, about])
+        self._alignment_q = tuple(self.true_alignment.as_quat().tolist())
+        self._nominal_inv_q = tuple(self.nominal.inv().as_quat().tolist())
         self.next_epoch = 0          # epoch j is at start_met + j / 10
 
     def epoch_met(self, j: np.ndarray) -> np.ndarray:
@@ -96,8 +124,8 @@ class StarTracker:
         q_true = np.zeros((n, 4))
         if n:
             q_bi = self.motion.attitude(epoch)
-            q_ti = q_bi * self.true_alignment * Rotation.from_rotvec(noise)
-            q = encode_quaternion(q_ti * self.nominal.inv())
+            q = self._encode_few(q_bi, noise) if n <= FEW_EPOCHS else \
+                encode_quaternion(q_bi * self.true_alignment * Rotation.from_rotvec(noise) * self.nominal.inv())
             sigma_rep = self.sigma * s.reported_sigma_scale * (1.0 + s.reported_sigma_spread * spread)
             cov = code_covariance(sigma_rep, np.asarray(s.cov_lsb_rad2), np.asarray(s.cov_bias_rad2))
             q_true = q_bi.as_quat()
@@ -105,3 +133,13 @@ class StarTracker:
         q[~valid], cov[~valid] = 0, 65535      # no solution: zero quaternion, no information
         return TrackerBatch(self.name, epoch, epoch + s.latency_s, q_true, q, cov, valid,
                             np.mod(j, 256).astype(np.uint8))
+
+    def _encode_few(self, q_bi: Rotation, noise: np.ndarray) -> np.ndarray:
+        """encode_quaternion(q_bi * true_alignment * exp(noise) * nominal^-1) in plain floats."""
+        out = []
+        for qb, nz in zip(q_bi.as_quat().tolist(), noise.tolist()):
+            q = compose_quat(compose_quat(compose_quat(tuple(qb), self._alignment_q), rotvec_quat(nz)),
+                             self._nominal_inv_q)
+            q = tuple(-v for v in q) if q[3] < 0 else q
+            out.append([min(max(round(v / QUATERNION_LSB), INT32[0]), INT32[1]) for v in q])   # half to even
+        return np.array(out, np.int32).reshape(-1, 4)

@@ -196,6 +196,20 @@ def test_closed_loop_outputs_unchanged():
     assert differences(expected, capture_all()) == []
 
 
+def test_plain_float_rotations_are_scipys():
+    """devices.star_tracker's plain-float quaternion product and rotation vector are scipy's Rotation
+    bit for bit (the closed loop's tracker fast path relies on it; a scipy upgrade could change it)."""
+    from scipy.spatial.transform import Rotation
+
+    from devices.star_tracker import compose_quat, rotvec_quat
+    rng = np.random.default_rng(7)
+    for k in range(3000):
+        p, q = Rotation.from_quat(rng.normal(size=(2, 4)))
+        v = rng.normal(size=3) * (2e-4 if k % 2 else 3e-2)         # both sides of from_rotvec's series
+        assert tuple((p * q).as_quat().tolist()) == compose_quat(tuple(p.as_quat().tolist()), tuple(q.as_quat().tolist()))
+        assert tuple(Rotation.from_rotvec(v).as_quat().tolist()) == rotvec_quat(tuple(v.tolist()))
+
+
 if __name__ == "__main__":
     if "--write" in sys.argv:
         GOLDEN.parent.mkdir(exist_ok=True)

@@ -83,7 +83,7 @@ class _Buffer:
         self._join()
 
 
-def _no_trackers() -> dict[str, np.ndarray]:
+def no_trackers() -> dict[str, np.ndarray]:
     return {"tracker_records": np.zeros(0, message_dtype(TrackerMessage)), "tracker_kind": np.zeros(0, np.int64),
             "tracker_after": np.zeros(0, np.int64), "tracker_epoch": np.zeros(0), "tracker_q_true": np.zeros((0, 4)),
             "tracker_valid": np.zeros(0, bool)}
@@ -175,6 +175,7 @@ class ChunkGenerator:
         att_met = (np.repeat(np.arange(first_second, first_second + seconds), ATTITUDE_HZ)
                    + np.tile(np.arange(1, ATTITUDE_HZ + 1), seconds) / ATTITUDE_HZ)
         att_q = self.motion.attitude(att_met).as_quat()
+        att_rate = self.motion.body_rate(att_met)      # right after: the closed loop's truth has them cached
         last = ends - buf.first
         bias = buf.bias[last]
         trk = self._trackers(pulls.nominal) if trackers is None else trackers
@@ -189,7 +190,7 @@ class ChunkGenerator:
             msg_imu_clock=buf.count[m_rows] / IMU_COUNTS_PER_S,
             msg_bounds=np.concatenate([[0], ends - self.prev_index]),
             **trk, tracker_bounds=np.searchsorted(trk["tracker_after"], PULLS_PER_FRAME * np.arange(seconds + 1)),
-            att_met=att_met, att_q=np.where(att_q[:, 3:] < 0, -att_q, att_q), att_rate=self.motion.body_rate(att_met),
+            att_met=att_met, att_q=np.where(att_q[:, 3:] < 0, -att_q, att_q), att_rate=att_rate,
             gyro_bias_deg_h=bias, bias_body_deg_h=self._body_bias(bias, buf.sample[last]))
         self.prev_index = int(index[-1])
         buf.keep_from(self.prev_index)
@@ -199,7 +200,7 @@ class ChunkGenerator:
         """The tracker messages going with the pulls scheduled at `nominal` (rows first_row...)."""
         last = float(nominal[-1]) + SLOT_TOLERANCE_S
         if not any(t.next_tag_met() <= last for _, t in self.trackers):
-            return _no_trackers()
+            return no_trackers()
         out = self._trackers(nominal)
         out["tracker_after"] = out["tracker_after"] + first_row
         return out
@@ -215,7 +216,7 @@ class ChunkGenerator:
         order = np.lexsort((kind, after))                     # by pull row, then tracker (stable within)
         cat = lambda name: np.concatenate([getattr(b, name) for _, b in batches]) if batches else None  # noqa: E731
         if not batches:
-            return _no_trackers()
+            return no_trackers()
         return {"tracker_records": np.concatenate([b.records() for _, b in batches])[order],
                 "tracker_kind": kind[order], "tracker_after": after[order], "tracker_epoch": cat("epoch_met")[order],
                 "tracker_q_true": cat("q_true")[order].reshape(-1, 4), "tracker_valid": cat("valid")[order]}

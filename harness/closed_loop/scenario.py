@@ -25,7 +25,7 @@ from harness.dispersions import disperse
 from harness.profile import Profile
 from harness.recording.layout import TRUTH_CONTROL
 from harness.scenario import MajorFrame, _frames
-from harness.scenario_chunk import TRACKER_NAMES, ChunkGenerator
+from harness.scenario_chunk import TRACKER_NAMES, ChunkGenerator, no_trackers
 from icd.bulk import crc_fill, empty, encode_records
 from icd.messages import CONTROL_HZ, TRACKER_CAN_IDS, Cycle, GroundCommand, ImuPull, SunSensorMessage, WheelTach
 
@@ -104,7 +104,8 @@ class ClosedLoopScenario:
         self._pulls["imu"][rows] = buf.records[index[rows] - buf.first]
         crc_fill(self._pulls[rows])
         trk = self.gen.cycle_trackers(pulls.nominal[rows], rows.start)
-        self._trackers.append(trk)
+        if len(trk["tracker_records"]):     # most cycles have none: joining structured empties costs ~1 ms/s
+            self._trackers.append(trk)
         self._record_truth(j, truth)
         return self._downlink(j, rows, trk, pulls.met[rows], float(truth.met))
 
@@ -112,11 +113,12 @@ class ClosedLoopScenario:
         pull_bytes = encode_records(self._pulls[rows])
         trk_bytes = encode_records(trk["tracker_records"]) if len(trk["tracker_records"]) else []
         ids, messages, mets = [], [], []
-        for k, data in enumerate(pull_bytes):
-            ids.append(ImuPull.CAN_ID), messages.append(data), mets.append(float(pull_met[k]))
-            for t in np.flatnonzero(trk["tracker_after"] == rows.start + k).tolist():
-                ids.append(TRACKER_CAN_IDS[TRACKER_NAMES[int(trk["tracker_kind"][t])]])
-                messages.append(trk_bytes[t]), mets.append(float(pull_met[k]))
+        after, kind = trk["tracker_after"].tolist(), trk["tracker_kind"].tolist()
+        for k, (data, met) in enumerate(zip(pull_bytes, pull_met.tolist())):
+            ids.append(ImuPull.CAN_ID), messages.append(data), mets.append(met)
+            for t in (t for t, a in enumerate(after) if a == rows.start + k):
+                ids.append(TRACKER_CAN_IDS[TRACKER_NAMES[kind[t]]])
+                messages.append(trk_bytes[t]), mets.append(met)
         ids += [SunSensorMessage.CAN_ID, WheelTach.CAN_ID]
         messages += encode_records(crc_fill(self._sun[j:j + 1])) + encode_records(crc_fill(self._tach[j:j + 1]))
         mets += [end, end]
@@ -147,7 +149,8 @@ class ClosedLoopScenario:
 
     def end(self) -> MajorFrame:
         """The second's MajorFrame, assembled from its cycles (call after cycle 49)."""
-        trk = {k: np.concatenate([t[k] for t in self._trackers]) for k in self._trackers[0]}
+        trk = {k: np.concatenate([t[k] for t in self._trackers]) for k in self._trackers[0]} if self._trackers \
+            else no_trackers()
         (frame,) = _frames(self.gen, self.second, 1, self._read, trk)
         frame.truth.control = self._control
         frame.sun, frame.tach = self._sun, self._tach

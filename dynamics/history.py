@@ -149,23 +149,21 @@ class TruthHistory:
                 for t in met]
 
     def _kinematics_at(self, t: float, k: int, r: tuple, omega0: tuple, with_accel: bool) -> tuple:
-        t0, t1, r0, r1 = self.t[k], self.t[k + 1], self.rows[k], self.rows[k + 1]
-        dt = t1 - t0
+        t0, r0, r1 = self.t[k], self.rows[k], self.rows[k + 1]
+        dt = self.t[k + 1] - t0
         s = (t - t0) / dt
         s2, s3 = s * s, s * s * s
-        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, 3 * s2 - 2 * s3, (s3 - s2) * dt
+        h = (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, 3 * s2 - 2 * s3, (s3 - s2) * dt)
         w0, w1 = r0[W:W + 3], r1[W:W + 3]
-        g0, g1 = _cross3(w0, _cross3(w0, r)), _cross3(w1, _cross3(w1, r))
-        omega = tuple(a + s * (b - a) for a, b in zip(w0, w1))
-        th = tuple(h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
-                   for y0, y1, d0, d1 in zip(r0[TH:TH + 3], r1[TH:TH + 3], w0, w1))
-        c = tuple(h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1 for y0, y1, d0, d1 in zip(r0[C:C + 3], r1[C:C + 3], g0, g1))
+        omega = (w0[0] + s * (w1[0] - w0[0]), w0[1] + s * (w1[1] - w0[1]), w0[2] + s * (w1[2] - w0[2]))
+        th = _hermite3(h, r0[TH:TH + 3], r1[TH:TH + 3], w0, w1)
+        c = _hermite3(h, r0[C:C + 3], r1[C:C + 3], _cross3(w0, _cross3(w0, r)), _cross3(w1, _cross3(w1, r)))
         a_cm, v_cm = self._cm_at(t)
-        rel = _cross3(tuple(w - w_0 for w, w_0 in zip(omega, omega0)), r)
-        dv = tuple(v + x + y for v, x, y in zip(v_cm, rel, c))
+        rel = _cross3((omega[0] - omega0[0], omega[1] - omega0[1], omega[2] - omega0[2]), r)
+        dv = (v_cm[0] + rel[0] + c[0], v_cm[1] + rel[1] + c[1], v_cm[2] + rel[2] + c[2])
         acc = None
         if with_accel:
-            wdot = tuple((b - a) / dt for a, b in zip(w0, w1))
+            wdot = ((w1[0] - w0[0]) / dt, (w1[1] - w0[1]) / dt, (w1[2] - w0[2]) / dt)
             acc = tuple(a + x + y for a, x, y in zip(a_cm, _cross3(wdot, r), _cross3(omega, _cross3(omega, r))))
         return omega, th, dv, acc
 
@@ -201,6 +199,13 @@ class TruthHistory:
         t_b, a, v = self.forces[j]
         return tuple(map(float, a)), tuple(float(x) + float(y) * (t - t_b) for x, y in zip(v, a))
 
+
+
+def _hermite3(h: tuple, y0, y1, d0, d1) -> tuple[float, float, float]:
+    """_hermite of one instant (h: its four basis weights, dt in the derivative ones), 3 components."""
+    h00, h10, h01, h11 = h
+    return (h00 * y0[0] + h10 * d0[0] + h01 * y1[0] + h11 * d1[0], h00 * y0[1] + h10 * d0[1] + h01 * y1[1] + h11 * d1[1],
+            h00 * y0[2] + h10 * d0[2] + h01 * y1[2] + h11 * d1[2])
 
 
 def _cross3(a, b) -> tuple[float, float, float]:

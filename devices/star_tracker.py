@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from icd.geometry import TRACKER_ALIGNMENTS
-from icd.bulk import crc_fill, empty, from_record
+from icd.bulk import crc_fill, empty, from_record, message_dtype
 from icd.messages import QUATERNION_LSB, TRACKER_VALID, TrackerMessage
 from scipy.spatial.transform import Rotation
 
@@ -36,6 +36,11 @@ class TrackerBatch:
 
     def records(self) -> np.ndarray:
         """TrackerMessage records (icd.bulk) of the batch, CRCs set."""
+        if len(self.seq) <= FEW_EPOCHS:       # the closed loop's one per call: the ICD's encoder, one frombuffer
+            data = b"".join(TrackerMessage(k, TRACKER_VALID if v else 0, t, tuple(q), tuple(c)).encode()
+                            for k, v, t, q, c in zip(self.seq.tolist(), self.valid.tolist(), self.tag_met.tolist(),
+                                                     self.q.tolist(), self.cov.tolist()))
+            return np.frombuffer(data, message_dtype(TrackerMessage)).copy()
         out = empty(TrackerMessage, len(self.seq))
         out["seq"], out["status"] = self.seq, np.where(self.valid, TRACKER_VALID, 0)
         out["tag_met"], out["q"], out["cov"] = self.tag_met, self.q, self.cov
@@ -87,6 +92,8 @@ class StarTracker:
         self.true_alignment = self.nominal * Rotation.from_rotvec(np.asarray(section.misalignment_arcsec) * ARCSEC)
         cross, about = section.noise_cross_arcsec * ARCSEC, section.noise_about_arcsec * ARCSEC
         self.sigma = np.array([cross, cross, about])
+        self._sigma_reported = self.sigma * section.reported_sigma_scale
+        self._cov_lsb, self._cov_bias = np.asarray(section.cov_lsb_rad2), np.asarray(section.cov_bias_rad2)
         self._alignment_q = tuple(self.true_alignment.as_quat().tolist())
         self._nominal_inv_q = tuple(self.nominal.inv().as_quat().tolist())
         self.next_epoch = 0          # epoch j is at start_met + j / 10
@@ -126,8 +133,11 @@ class StarTracker:
             q_bi = self.motion.attitude(epoch)
             q = self._encode_few(q_bi, noise) if n <= FEW_EPOCHS else \
                 encode_quaternion(q_bi * self.true_alignment * Rotation.from_rotvec(noise) * self.nominal.inv())
-            sigma_rep = self.sigma * s.reported_sigma_scale * (1.0 + s.reported_sigma_spread * spread)
-            cov = code_covariance(sigma_rep, np.asarray(s.cov_lsb_rad2), np.asarray(s.cov_bias_rad2))
+            if n <= FEW_EPOCHS:
+                cov = self._covariance_few(spread)
+            else:
+                sigma_rep = self._sigma_reported * (1.0 + s.reported_sigma_spread * spread)
+                cov = code_covariance(sigma_rep, self._cov_lsb, self._cov_bias)
             q_true = q_bi.as_quat()
             q_true = np.where(q_true[:, 3:] < 0, -q_true, q_true)
         q[~valid], cov[~valid] = 0, 65535      # no solution: zero quaternion, no information
@@ -143,3 +153,13 @@ class StarTracker:
             q = tuple(-v for v in q) if q[3] < 0 else q
             out.append([min(max(round(v / QUATERNION_LSB), INT32[0]), INT32[1]) for v in q])   # half to even
         return np.array(out, np.int32).reshape(-1, 4)
+
+    def _covariance_few(self, spread: np.ndarray) -> np.ndarray:
+        """code_covariance() of the reported sigmas, in plain floats (x**2 is x * x in numpy too)."""
+        scale, spr = self._sigma_reported.tolist(), self.section.reported_sigma_spread
+        lsb, bias = self._cov_lsb.tolist(), self._cov_bias.tolist()
+        rows = []
+        for row in spread.tolist():
+            sigma = [g * (1.0 + spr * d) for g, d in zip(scale, row)]
+            rows.append([min(max(round((x * x - b) / q), 0), 65535) for x, b, q in zip(sigma, bias, lsb)])
+        return np.array(rows, np.uint16).reshape(-1, 3)

@@ -199,17 +199,24 @@ class ChunkGenerator:
     def cycle_trackers(self, nominal: np.ndarray, first_row: int) -> dict[str, np.ndarray]:
         """The tracker messages going with the pulls scheduled at `nominal` (rows first_row...)."""
         last = float(nominal[-1]) + SLOT_TOLERANCE_S
-        if not any(t.next_tag_met() <= last for _, t in self.trackers):
+        due = [(k, t) for k, t in self.trackers if t.next_tag_met() <= last]
+        if not due:
             return no_trackers()
-        out = self._trackers(nominal)
+        # only the trackers due: the others' until() would give empty batches (and draw nothing)
+        out = self._trackers(nominal, due)
         out["tracker_after"] = out["tracker_after"] + first_row
         return out
 
-    def _trackers(self, nominal: np.ndarray) -> dict[str, np.ndarray]:
+    def _trackers(self, nominal: np.ndarray, trackers: list | None = None) -> dict[str, np.ndarray]:
         """Tracker messages of the chunk in bus order. The trackers are synchronised with the bus
         schedule: a message goes with the first scheduled pull at/after its tag (jitter aside)."""
         batches: list[tuple[int, TrackerBatch]] = [(k, t.until(nominal[-1] + SLOT_TOLERANCE_S))
-                                                   for k, t in self.trackers]
+                                                   for k, t in (self.trackers if trackers is None else trackers)]
+        if len(batches) == 1:         # one tracker (a closed-loop cycle): its tags increase, so in bus order already
+            (k, b), = batches
+            return {"tracker_records": b.records(), "tracker_kind": np.full(len(b.seq), k),
+                    "tracker_after": np.searchsorted(nominal, b.tag_met - SLOT_TOLERANCE_S, side="left"),
+                    "tracker_epoch": b.epoch_met, "tracker_q_true": b.q_true.reshape(-1, 4), "tracker_valid": b.valid}
         after = np.concatenate([np.searchsorted(nominal, b.tag_met - SLOT_TOLERANCE_S, side="left")
                                 for _, b in batches] or [np.zeros(0, np.int64)])
         kind = np.concatenate([np.full(len(b.seq), k) for k, b in batches] or [np.zeros(0, np.int64)])

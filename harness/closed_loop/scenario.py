@@ -26,7 +26,7 @@ from harness.profile import Profile
 from harness.recording.layout import TRUTH_CONTROL
 from harness.scenario import MajorFrame, _frames
 from harness.scenario_chunk import TRACKER_NAMES, ChunkGenerator, no_trackers
-from icd.bulk import crc_fill, empty, encode_records
+from icd.bulk import encode_records, message_dtype
 from icd.messages import CONTROL_HZ, TRACKER_CAN_IDS, Cycle, GroundCommand, ImuPull, SunSensorMessage, WheelTach
 
 SUN_AXIS_B = np.array([0.0, -1.0, 0.0])          # the Sun sensor's boresight (the sunshade)
@@ -83,12 +83,13 @@ class ClosedLoopScenario:
         self._read = self.gen.read(second, 1)
         self._trackers: list[dict] = []
         self._control = np.zeros(CONTROL_HZ, TRUTH_CONTROL.dtype)
-        self._sun = empty(SunSensorMessage, CONTROL_HZ)
-        self._tach = empty(WheelTach, CONTROL_HZ)
+        self._sun_bytes: list[bytes] = []
+        self._tach_bytes: list[bytes] = []
         pulls, index = self._read
-        self._pulls = empty(ImuPull, len(index))
-        self._pulls["pull_seq"] = (pulls.second - self.start) * PULLS_PER_FRAME + pulls.k - 1
-        self._pulls["met"] = pulls.met_read
+        # per pull as plain values: the cycles encode their two pulls with ImuPull.encode()
+        self._pull_seq = ((pulls.second - self.start) * PULLS_PER_FRAME + pulls.k - 1).tolist()
+        self._pull_met_read, self._pull_met = pulls.met_read.tolist(), pulls.met.tolist()
+        self._last_read = index.reshape(-1, PULLS_PER_CYCLE).max(axis=1).tolist()   # per cycle
 
     def apply(self, wheel_torque: tuple, thruster_on_s: tuple = ()) -> None:
         """The FSW's command for the next cycle (the last one is held when none came)."""
@@ -99,28 +100,33 @@ class ClosedLoopScenario:
         self.command = CycleCommand(self.command.wheel_torque_nm)       # on-times count for one cycle only
         pulls, index = self._read
         rows = slice(PULLS_PER_CYCLE * j, PULLS_PER_CYCLE * (j + 1))
-        self.gen.fill_values(int(index[rows].max()))
-        buf = self.gen.buffer
-        self._pulls["imu"][rows] = buf.records[index[rows] - buf.first]
-        crc_fill(self._pulls[rows])
+        self.gen.fill_values(self._last_read[j])
         trk = self.gen.cycle_trackers(pulls.nominal[rows], rows.start)
         if len(trk["tracker_records"]):     # most cycles have none: joining structured empties costs ~1 ms/s
             self._trackers.append(trk)
         self._record_truth(j, truth)
-        return self._downlink(j, rows, trk, pulls.met[rows], float(truth.met))
+        return self._downlink(j, rows, trk, float(truth.met))
 
-    def _downlink(self, j: int, rows: slice, trk: dict, pull_met: np.ndarray, end: float) -> CycleDownlink:
-        pull_bytes = encode_records(self._pulls[rows])
+    def _pull_bytes(self, rows: slice) -> list[bytes]:
+        """The cycle's IMU_PULL messages: each the S-SIRU record its pull read (the ICD's encoder:
+        byte-identical to the bulk records, tests/test_icd_bulk.py; ~2 us a message against
+        ~15 us of structured-array work per cycle)."""
+        buf, size = self.gen.buffer, self.gen.buffer.records.dtype.itemsize
+        imu = buf.records[self._read[1][rows] - buf.first].tobytes()
+        return [ImuPull(seq, met, imu[i * size:(i + 1) * size]).encode()
+                for i, (seq, met) in enumerate(zip(self._pull_seq[rows], self._pull_met_read[rows]))]
+
+    def _downlink(self, j: int, rows: slice, trk: dict, end: float) -> CycleDownlink:
         trk_bytes = encode_records(trk["tracker_records"]) if len(trk["tracker_records"]) else []
         ids, messages, mets = [], [], []
         after, kind = trk["tracker_after"].tolist(), trk["tracker_kind"].tolist()
-        for k, (data, met) in enumerate(zip(pull_bytes, pull_met.tolist())):
+        for k, (data, met) in enumerate(zip(self._pull_bytes(rows), self._pull_met[rows])):
             ids.append(ImuPull.CAN_ID), messages.append(data), mets.append(met)
             for t in (t for t, a in enumerate(after) if a == rows.start + k):
                 ids.append(TRACKER_CAN_IDS[TRACKER_NAMES[kind[t]]])
                 messages.append(trk_bytes[t]), mets.append(met)
         ids += [SunSensorMessage.CAN_ID, WheelTach.CAN_ID]
-        messages += encode_records(crc_fill(self._sun[j:j + 1])) + encode_records(crc_fill(self._tach[j:j + 1]))
+        messages += [self._sun_bytes[j], self._tach_bytes[j]]
         mets += [end, end]
         data = len(ids)
         due = self.timeline.due(end)
@@ -130,8 +136,9 @@ class ClosedLoopScenario:
         return CycleDownlink(ids, messages, mets, data, due)
 
     def _record_truth(self, j: int, truth) -> None:
-        """The cycle's control-truth row, Sun sensor and tachometer records (whole rows assigned at
-        once: a structured field assignment costs microseconds each)."""
+        """The cycle's control-truth row (assigned whole: a structured field assignment costs
+        microseconds each), Sun sensor and tachometer messages (the ICD's encoders; end() makes
+        the second's records of them in one call)."""
         q = tuple(truth.q_bi)
         q = tuple(-v for v in q) if q[3] < 0 else q
         rate, speeds = np.array(truth.omega_b), np.array(truth.wheel_speed_rad_s)
@@ -144,8 +151,8 @@ class ClosedLoopScenario:
         alpha, beta, valid = self.sun_sensor.measure_one(q, self.sun_i)
         tach = self.dyn.read_tachometers()
         self._seq += 1
-        self._sun[j] = (self._seq & 0xFF, int(valid), alpha, beta, 0)
-        self._tach[j] = (self._seq & 0xFF, 0, tach.count, tach.speed_rad_s, 0)
+        self._sun_bytes.append(SunSensorMessage(self._seq & 0xFF, int(valid), alpha, beta).encode())
+        self._tach_bytes.append(WheelTach(self._seq & 0xFF, tach.count, tach.speed_rad_s).encode())
 
     def end(self) -> MajorFrame:
         """The second's MajorFrame, assembled from its cycles (call after cycle 49)."""
@@ -153,6 +160,7 @@ class ClosedLoopScenario:
             else no_trackers()
         (frame,) = _frames(self.gen, self.second, 1, self._read, trk)
         frame.truth.control = self._control
-        frame.sun, frame.tach = self._sun, self._tach
+        frame.sun = np.frombuffer(b"".join(self._sun_bytes), message_dtype(SunSensorMessage)).copy()
+        frame.tach = np.frombuffer(b"".join(self._tach_bytes), message_dtype(WheelTach)).copy()
         return frame
 

@@ -155,5 +155,5 @@ class DynamicsMotion:
 
 
 def _sign(x: float) -> float:
-    """np.sign of a float."""
-    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0 * x)
+    """np.sign of a float (+0.0 for either zero, NaN for NaN)."""
+    return 1.0 if x > 0 else (-1.0 if x < 0 else (0.0 if x == 0 else x))

@@ -126,7 +126,7 @@ class Ssiru:
         accel_ok = sum(ACCEL_VALID_BITS)
         status = [sum(b for v, b in zip(row, GYRO_VALID_BITS) if v) + accel_ok for row in valid]
         mode = [self._mode | MODE_BIT_OK if all(row) else self._mode for row in valid]
-        tags = np.mod(batch.count[rows], TIME_TAG_MODULUS).tolist()
+        tags = [c % TIME_TAG_MODULUS for c in batch.count[rows].tolist()]      # as np.mod (ints)
         encoded = b"".join(ImuMessage(q, st, m, tag, tuple(g), tuple(a)).encode()
                            for q, st, m, tag, g, a in zip(batch.seq[rows].tolist(), status, mode, tags, counts, accel))
         batch.gyro[rows], batch.accel[rows], batch.status[rows], batch.mode[rows] = counts, accel, status, mode

@@ -10,7 +10,7 @@ unless a.w changes sign within 20 ms).
 from __future__ import annotations
 
 import bisect
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -28,6 +28,7 @@ class _Kinematics:
     omega_b: np.ndarray
     body_angle_b: np.ndarray
     dv_imu_b: np.ndarray
+    projections: dict = field(default_factory=dict)     # axes bytes -> body_angle_b @ axes.T
 
 
 class DynamicsMotion:
@@ -108,7 +109,13 @@ class DynamicsMotion:
     def axis_angle(self, t, axes: np.ndarray, absolute: bool = False) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, float))
         axes = np.asarray(axes, float)
-        signed = self.body_angle(t) @ axes.T
+        truth = self._kinematics(t)
+        key = axes.tobytes()
+        signed = truth.projections.get(key) if isinstance(truth, _Kinematics) else None
+        if signed is None:
+            signed = truth.body_angle_b @ axes.T
+            if isinstance(truth, _Kinematics):      # the S-SIRU asks twice (signed, then |.|): once per cycle
+                truth.projections[key] = signed
         return self._absolute(t, axes, signed) if absolute else signed
 
     # The S-SIRU asks for ~2 instants per control cycle: _absolute and _fold work in plain floats,
@@ -129,8 +136,8 @@ class DynamicsMotion:
         base = (np.array([theta[i] for i in k]) @ at).tolist()
         out = np.array([[f + _sign(d) * (x - b) for f, d, x, b in zip(folded[i], di, xi, bi)]
                         for i, di, xi, bi in zip(k, step, signed.tolist(), base)])
-        pre = t < self.start
-        if pre.any():
+        if min(met) < self.start:
+            pre = t < self.start
             out[pre] = np.abs(self.w0 @ axes.T) * (t[pre] - self.start)[:, None]
         return out
 

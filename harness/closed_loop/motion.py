@@ -19,7 +19,7 @@ from dynamics import Dynamics, SampledTruth
 from dynamics.rigid_body import TH, W
 
 EXTRAPOLATE_S = 0.005
-FEW_INSTANTS = 8        # up to this many instants, body_rate/body_angle/dv_imu take the plain-float path
+FEW_INSTANTS = 12       # up to this many instants (the S-SIRU's ~2 per cycle, the 10 Hz truth points), plain floats
 
 
 @dataclass

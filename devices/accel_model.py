@@ -38,10 +38,15 @@ class AccelModel:
         self._t_prev: float | None = None
         self._walk = np.zeros(4)
 
+    @property
+    def started(self) -> bool:
+        """Sampled once (the first instant and dV are set): sample_few() may be used."""
+        return self._t_first is not None and (self.truth is None or self._dv_first is not None)
+
     def sample(self, t: np.ndarray) -> np.ndarray:
         """(n, 4) uint16 dV counters at sample instants t (increasing, continuing the last call)."""
         t = np.asarray(t, float)
-        if 0 < len(t) <= FEW_SAMPLES and self._t_first is not None and (self.truth is None or self._dv_first is not None):
+        if 0 < len(t) <= FEW_SAMPLES and self.started:
             return np.array(self.sample_few(t), np.uint16)
         if self._t_first is None:
             self._t_first = self._t_prev = float(t[0])

@@ -147,10 +147,15 @@ class GyroModel:
                         factor[i][f.gyro] *= f.noise_factor
         return factor
 
+    @property
+    def started(self) -> bool:
+        """Sampled once (the reference angle is set): sample_few() may be used."""
+        return self._ref is not None
+
     def sample(self, t: np.ndarray) -> GyroSamples:
         """Counters at sample instants t (increasing, continuing the previous call's)."""
         t = np.asarray(t, float)
-        if 0 < len(t) <= FEW_SAMPLES and self._ref is not None:
+        if 0 < len(t) <= FEW_SAMPLES and self.started:
             counts, valid, bias = self.sample_few(t)
             return GyroSamples(np.array(counts, np.uint16), np.array(valid, bool), np.array(bias))
         det = self._deterministic(t)
@@ -179,7 +184,8 @@ class GyroModel:
         signed = self.motion.axis_angle(t, self.axes).tolist()
         absolute = self.motion.axis_angle(t, self.axes, absolute=True).tolist()
         bias, noise = self._noise_few(t.tolist())
-        ref, scale, asym, start = self._ref.tolist(), (1.0 + self.sf).tolist(), self.asf.tolist(), self.counter_start.tolist()
+        ref, scale, asym = self._ref.tolist(), (1.0 + self.sf).tolist(), self.asf.tolist()
+        start = self.counter_start.tolist()
         counts = [[float(math.floor(c + (a * x + b * y - r + z) / GYRO_LSB_RAD))
                    for c, a, x, b, y, r, z in zip(start, scale, sx, asym, ax, ref, nz)]
                   for sx, ax, nz in zip(signed, absolute, noise)]

@@ -106,7 +106,7 @@ class Ssiru:
     def fill(self, batch: ImuBatch, rows: slice) -> None:
         """The gyro and accelerometer values of batch[rows] (in message order, after the rows before)."""
         sample = batch.sample_met[rows]
-        if 0 < len(sample) <= FEW_SAMPLES and self.gyros._ref is not None and self.accels._t_first is not None:
+        if 0 < len(sample) <= FEW_SAMPLES and self.gyros.started and self.accels.started:
             self._fill_few(batch, rows, sample)
             return
         gyro = self.gyros.sample(sample)

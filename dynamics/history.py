@@ -204,7 +204,8 @@ class TruthHistory:
 def _hermite3(h: tuple, y0, y1, d0, d1) -> tuple[float, float, float]:
     """_hermite of one instant (h: its four basis weights, dt in the derivative ones), 3 components."""
     h00, h10, h01, h11 = h
-    return (h00 * y0[0] + h10 * d0[0] + h01 * y1[0] + h11 * d1[0], h00 * y0[1] + h10 * d0[1] + h01 * y1[1] + h11 * d1[1],
+    return (h00 * y0[0] + h10 * d0[0] + h01 * y1[0] + h11 * d1[0],
+            h00 * y0[1] + h10 * d0[1] + h01 * y1[1] + h11 * d1[1],
             h00 * y0[2] + h10 * d0[2] + h01 * y1[2] + h11 * d1[2])
 
 

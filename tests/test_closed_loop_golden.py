@@ -206,7 +206,8 @@ def test_plain_float_rotations_are_scipys():
     for k in range(3000):
         p, q = Rotation.from_quat(rng.normal(size=(2, 4)))
         v = rng.normal(size=3) * (2e-4 if k % 2 else 3e-2)         # both sides of from_rotvec's series
-        assert tuple((p * q).as_quat().tolist()) == compose_quat(tuple(p.as_quat().tolist()), tuple(q.as_quat().tolist()))
+        pq = (p * q).as_quat().tolist()
+        assert tuple(pq) == compose_quat(tuple(p.as_quat().tolist()), tuple(q.as_quat().tolist()))
         assert tuple(Rotation.from_rotvec(v).as_quat().tolist()) == rotvec_quat(tuple(v.tolist()))
 
 

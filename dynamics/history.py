@@ -61,6 +61,7 @@ def _hermite(s: np.ndarray, dt: np.ndarray, y0, y1, d0, d1) -> np.ndarray:
 class TruthHistory:
     def __init__(self, t0: float, row0: tuple, imu_position_m, history_s: float, cycle_s: float) -> None:
         self.r = np.array(imu_position_m, float)
+        self._r3 = tuple(self.r.tolist())
         self.omega0 = np.array(row0[W:W + 3], float)
         self.keep = max(2, int(round(history_s / cycle_s)) + 1)
         self.t: list[float] = [t0]
@@ -144,7 +145,7 @@ class TruthHistory:
         if not met:
             return []
         lo, hi = self._window(min(met), max(met))
-        r, omega0 = tuple(self.r.tolist()), tuple(self.omega0.tolist())
+        r, omega0 = self._r3, tuple(self.omega0.tolist())
         return [self._kinematics_at(t, min(max(bisect.bisect_right(self.t, t) - 1, lo), hi - 2), r, omega0, accel)
                 for t in met]
 
@@ -196,8 +197,9 @@ class TruthHistory:
     def _cm_at(self, t: float) -> tuple[tuple, tuple]:
         tb = [f[0] for f in self.forces] if len(self.forces) > 1 else None
         j = 0 if tb is None else min(max(bisect.bisect_right(tb, t) - 1, 0), len(tb) - 1)
-        t_b, a, v = self.forces[j]
-        return tuple(map(float, a)), tuple(float(x) + float(y) * (t - t_b) for x, y in zip(v, a))
+        t_b, a, v = self.forces[j]           # float tuples (Dynamics gives floats)
+        d = t - t_b
+        return a, (v[0] + a[0] * d, v[1] + a[1] * d, v[2] + a[2] * d)
 
 
 

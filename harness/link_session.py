@@ -176,6 +176,7 @@ class LinkSession:
                 self._paced_messages(cycle.ids, cycle.messages, cycle.mets, cycle.data_messages)
             else:
                 self._send(cycle.ids, cycle.messages, cycle.mets, faulty=cycle.data_messages)
+            loop.after_send()                          # while the FSW works on the cycle
             self._await_command(second, j, cycle.mets[-1])
             wheel, thrust = self.wheel_cmd, self.thruster_cmd
             fresh = lambda m: m is not None and (m.second, m.cycle) == (second, j)   # noqa: E731

@@ -43,6 +43,12 @@ class CycleDownlink:
     commands: list[tuple[float, GroundCommand]]
 
 
+def _canonical(q) -> tuple:
+    """q with w >= 0 (the recording's convention)."""
+    q = tuple(q)
+    return tuple(-v for v in q) if q[3] < 0 else q
+
+
 def _rotate_back(q: tuple, v: np.ndarray) -> np.ndarray:
     """R(q)^T v: an inertial vector in body axes (q_BI, scalar last)."""
     x, y, z, w = q
@@ -76,6 +82,7 @@ class ClosedLoopScenario:
         self.spin_inertia = np.array([w.spin_inertia_kg_m2 for w in self.params.wheels])
         self.command = CycleCommand((0.0,) * len(self.params.wheels))
         self._seq = 0
+        self._pending: tuple | None = None        # (cycle, its truth): the control row not yet written
 
     # --- one second ----------------------------------------------------------------------------
     def begin(self, second: int) -> None:
@@ -96,6 +103,7 @@ class ClosedLoopScenario:
         self.command = CycleCommand(tuple(wheel_torque), tuple(thruster_on_s))
 
     def cycle(self, j: int) -> CycleDownlink:
+        self.after_send()
         truth = self.dyn.step(self.command)
         self.command = CycleCommand(self.command.wheel_torque_nm)       # on-times count for one cycle only
         pulls, index = self._read
@@ -104,8 +112,16 @@ class ClosedLoopScenario:
         trk = self.gen.cycle_trackers(pulls.nominal[rows], rows.start)
         if len(trk["tracker_records"]):     # most cycles have none: joining structured empties costs ~1 ms/s
             self._trackers.append(trk)
-        self._record_truth(j, truth)
+        self._measure(truth)
+        self._pending = (j, truth)
         return self._downlink(j, rows, trk, float(truth.met))
+
+    def after_send(self) -> None:
+        """The last cycle's control-truth row: only the record needs it, so the link session calls
+        this while the FSW works on the cycle (cycle() and end() call it too when nobody did)."""
+        if self._pending is not None:
+            self._record_truth(*self._pending)
+            self._pending = None
 
     def _pull_bytes(self, rows: slice) -> list[bytes]:
         """The cycle's IMU_PULL messages: each the S-SIRU record its pull read (the ICD's encoder:
@@ -137,10 +153,8 @@ class ClosedLoopScenario:
 
     def _record_truth(self, j: int, truth) -> None:
         """The cycle's control-truth row (assigned whole: a structured field assignment costs
-        microseconds each), Sun sensor and tachometer messages (the ICD's encoders; end() makes
-        the second's records of them in one call)."""
-        q = tuple(truth.q_bi)
-        q = tuple(-v for v in q) if q[3] < 0 else q
+        microseconds each)."""
+        q = _canonical(truth.q_bi)
         rate, speeds = np.array(truth.omega_b), np.array(truth.wheel_speed_rad_s)
         sun_b = _rotate_back(q, self.sun_i)
         momentum = (self.spin_inertia * (speeds + self.axes @ rate)) @ self.axes
@@ -148,7 +162,11 @@ class ClosedLoopScenario:
         valves = sum(1 << i for i, v in enumerate(truth.valves_open) if v)
         self._control[j] = (truth.met, q, truth.omega_b, truth.wheel_speed_rad_s, truth.wheel_torque_nm, momentum,
                             sun_error, truth.dv_inertial, valves)
-        alpha, beta, valid = self.sun_sensor.measure_one(q, self.sun_i)
+
+    def _measure(self, truth) -> None:
+        """The cycle's Sun sensor and tachometer messages (the ICD's encoders; end() makes the
+        second's records of them in one call)."""
+        alpha, beta, valid = self.sun_sensor.measure_one(_canonical(truth.q_bi), self.sun_i)
         tach = self.dyn.read_tachometers()
         self._seq += 1
         self._sun_bytes.append(SunSensorMessage(self._seq & 0xFF, int(valid), alpha, beta).encode())
@@ -156,6 +174,7 @@ class ClosedLoopScenario:
 
     def end(self) -> MajorFrame:
         """The second's MajorFrame, assembled from its cycles (call after cycle 49)."""
+        self.after_send()
         trk = {k: np.concatenate([t[k] for t in self._trackers]) for k in self._trackers[0]} if self._trackers \
             else no_trackers()
         (frame,) = _frames(self.gen, self.second, 1, self._read, trk)

@@ -57,7 +57,7 @@ FLIGHT_PARAMS: dict[str, FlightParam] = {
     "att_misalignment_tau_s": FlightParam("s", "time constant of the AST2 misalignment states", used_by="attitude"),
     # the 50 Hz control task of every build (fsw_under_test/control/params.py)
     "ctrl_ea_spin_deg_s": FlightParam("deg/s", "EA spin command about +Y (default one revolution per 3.5 h)"),
-    "ctrl_ea_bandwidth_rad_s": FlightParam("rad/s", "EA controller natural frequency (default 0.05)"),
+    "ctrl_ea_bandwidth_rad_s": FlightParam("rad/s", "EA controller natural frequency (default 0.2)"),
     "ctrl_hold_bandwidth_rad_s": FlightParam("rad/s", "inertial-hold controller natural frequency (default 0.1)"),
     "ctrl_tcm_accel_m_s2": FlightParam("m/s^2", "nominal TCM acceleration, until the burn measures its own"),
     # ours: the window-bracket clock fit (fsw_under_test/clock_fit.py FitConfig)

@@ -91,10 +91,10 @@ def test_wheel_torques_produce_the_demanded_body_torque():
 def test_ea_law_turns_the_sun_axis_onto_the_sun_and_holds_the_spin():
     law = ControlLaw(ControlParams())
     spin = ControlParams().ea_spin_rad_s
-    u = law.ea((0.01, -1.0, 0.0), (0.0, spin, 0.0), (0.0,) * 4)        # Sun off towards +X, spin right
+    u = law.ea((0.001, -1.0, 0.0), (0.0, spin, 0.0), (0.0,) * 4)       # Sun off towards +X, spin right
     body = -np.array(sc.WHEEL_AXES).T @ np.array(u)
-    # d x s = (-Y) x (0.01 X - Y) = +0.01 Z: turning about +Z takes -Y towards +X
-    assert body[2] == pytest.approx(600.0 * 0.05 ** 2 * 0.01, rel=0.02)
+    # d x s = (-Y) x (0.001 X - Y) = +0.001 Z: turning about +Z takes -Y towards +X (within the wheels' limit)
+    assert body[2] == pytest.approx(600.0 * ControlParams().ea_bandwidth_rad_s ** 2 * 0.001, rel=0.02)
     u = law.ea((0.0, -1.0, 0.0), (0.0, spin * 1.01, 0.0), (0.0,) * 4)  # spinning fast: slow down about +Y
     assert (-np.array(sc.WHEEL_AXES).T @ np.array(u))[1] < 0
 

@@ -26,7 +26,10 @@ EA_SPIN_DEG_S = 360.0 / 12_600.0             # one revolution per 3.5 h, about +
 @dataclass(frozen=True)
 class ControlParams:
     ea_spin_rad_s: float = math.radians(EA_SPIN_DEG_S)
-    ea_bandwidth_rad_s: float = 0.05         # Sun pointing: natural frequency; spin: rate-loop gain 2 zeta wn
+    # EA: Sun-pointing natural frequency; the spin's rate loop has gain 2 zeta wn = 0.28 /s, a 3.6 s
+    # time constant. Fig 9's dip "rises back" within a burst's ~15 s noisy part, so the flight loop
+    # was faster than that; at 0.05 rad/s (14 s) the dip and the tail's plateau merge into one.
+    ea_bandwidth_rad_s: float = 0.2
     hold_bandwidth_rad_s: float = 0.1        # inertial hold
     damping: float = 0.7
     null_gain_per_s: float = 0.02            # wheel momentum in the null space, driven to its bias

@@ -103,6 +103,26 @@ def test_fig9_dip_appears_at_every_burst_with_build47_and_not_with_build49(ea_ru
 
 
 @pytest.mark.slow
+def test_fig9_two_phases_the_dip_rises_back_and_the_tail_holds_the_spin_low(ea_runs):
+    """AAS 06-086 on Fig 9: a marked decrease during the burst's noisy part and a rise back, then
+    10-15 s slightly below the steady state through the tail (one skip and one stale a second),
+    then back. From the truth of Build 4.7's run: the burst's seconds by their anomaly count."""
+    met, spin, run = spin_deg_s(ea_runs["build47"][2])
+    counts = {t.second: int(t.pull_stale.sum() + (t.pull_skipped > 0).sum()) for t in run.batch.truths}
+    for first, last in bursts(run)[:-1]:
+        noisy_end = max(s for s in range(int(first), int(last)) if counts[s] >= 5) + 1.0
+        tail = [s for s in range(int(noisy_end), int(last)) if counts[s]]
+        assert len(tail) >= 8                                        # the tail: ~12 s, ~2 anomalies a second
+        offset = spin - EA_SPIN_DEG_S
+        dip = offset[(met >= first) & (met <= noisy_end + 3.0)].min()
+        held = offset[(met >= last - 5.0) & (met <= last)].mean()    # the tail's last seconds
+        back = offset[(met >= last + 20.0) & (met <= last + 30.0)].mean()
+        assert dip < -1.5e-3                                         # phase 1: marked
+        assert dip / 2 < held < -3e-4                                # risen back, yet held below: phase 2
+        assert abs(back) < 1e-4                                      # and back once the tail ends
+
+
+@pytest.mark.slow
 def test_each_cycles_command_acts_on_the_next_cycle(ea_runs):
     """Lockstep: the motor torque the dynamics applied over cycle k + 1 is the WHEEL_CMD that
     answered CYCLE k (nothing near the wheels' limits here, so nothing is clipped)."""

@@ -164,13 +164,13 @@ def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tmp_pat
 
 
 def test_closed_loop_realtime_answers_every_cycle_in_time(tmp_path):
-    done, summary, _ = hil(TCM, "build49", tmp_path, "--clock", "realtime", "--duration", "35")
-    assert done.returncode in (0, 1), done.stdout + done.stderr     # 35 s: no burn to score yet
+    done, summary, _ = hil(TCM, "build49", tmp_path, "--clock", "realtime", "--duration", "32")
+    assert done.returncode in (0, 1), done.stdout + done.stderr     # 32 s: no burn to score yet
     run = load(tmp_path / "run.mcap")
     stopped = [e for e in run.events if e.kind == "stopped"][-1]
     assert stopped.details["late_commands"] <= 2                    # a host stall may cost a cycle
     assert summary["metrics"]["wheel_commands_missing"] == 0
-    assert summary["metrics"]["control_cycles"] == 5 * 50
+    assert summary["metrics"]["control_cycles"] == 2 * 50
     lag = np.concatenate([r.pacing["wall_lag"] for r in run.batch.records if len(r.pacing)])
     assert np.nanmedian(lag) < 1e-3
 

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -32,11 +33,12 @@ def pulls(n: int) -> list[ImuPull]:
 
 
 def recv_n(endpoint: Endpoint, n: int, timeout: float = 5.0) -> list:
+    """Up to n messages within timeout seconds (a deadline, not a count of reads: a read may return
+    one small TCP segment's worth, and a loaded host delivers those one by one)."""
     got: list = []
-    for _ in range(int(timeout / 0.05)):
+    deadline = time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
         got += endpoint.recv(0.05)
-        if len(got) >= n:
-            break
     return got
 
 

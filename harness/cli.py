@@ -3,7 +3,8 @@
 --seeds N ...` runs a profile over N seeds and reports the ensemble, `hil profiles` lists the
 shipped profiles, `hil validate PROFILE` checks one, `hil export RUN.mcap --format F --out FILE` writes
 a recording's bus frames to a python-can log, `hil replay RUN.mcap --fsw ... --out DIR` plays its
-downlink into an FSW and scores that FSW against the recorded truth. The running commands share one
+downlink into an FSW and scores that FSW against the recorded truth, `hil calibrate RUN.mcap --out DIR`
+calibrates gyros and trackers from a recorded maneuver (ground.calibration). The running commands share one
 set of link arguments.
 
 Exit status: 0 every criterion passed, 1 a criterion failed, 2 bad profile or arguments,
@@ -65,6 +66,15 @@ def _parser() -> argparse.ArgumentParser:
     _profile_argument(c)
     _export_parser(command)
     _replay_parser(command)
+    k = command("calibrate", "ground calibration of gyros and trackers from a recorded calibration maneuver")
+    k.description = ("Reads only the telemetry (IMU pulls, the FSW's time tags, tracker messages); writes\n"
+                     "calibration.json, fsw_params.toml (a profile's [fsw_params] block) and report.html.")
+    k.add_argument("mcap", type=Path, help="a run recording (run.mcap) of a calibration maneuver")
+    k.add_argument("--out", type=Path, required=True, help="output folder")
+    k.add_argument("--tags", choices=("fsw", "pull"), default="fsw",
+                   help="IMU time tags: the FSW's (FSW_SAMPLE) or the MET of the pull (Build 4.7's)")
+    k.add_argument("--compare", type=Path, nargs="*", default=[], metavar="MCAP",
+                   help="other maneuver sets whose posterior sigmas the report shows beside")
     return parser
 
 
@@ -160,7 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "replay":
         return _replay(args, argv)
     return {"montecarlo": _montecarlo, "recover": _recover, "report": _report, "profiles": _profiles,
-            "validate": _validate, "export": _export}[args.command](args)
+            "validate": _validate, "export": _export, "calibrate": _calibrate}[args.command](args)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from ground.calibration.command import run_calibrate
+    return run_calibrate(args.mcap, args.out, args.tags, args.compare)
 
 
 def _profiles(_args: argparse.Namespace) -> int:

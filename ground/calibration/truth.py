@@ -1,0 +1,66 @@
+"""The emulator's values of the calibrated parameters, read from a recording after the calibration,
+for scoring only: the profile's device errors (gyro du/dv and scale factors, AST2 misalignment),
+the true gyro biases at the end of the run (the filter's bias states are the last second's) and the
+tracker offset the data imply (tracker latency less the mean error of the IMU time tags used).
+
+The calibration's frame is AST1's: with AST1 misaligned by m1, the gyro axes and AST2's
+misalignment are expressed in the frame where AST1 is exactly nominal.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from icd.geometry import TRACKER_ALIGNMENTS
+from icd.messages import SAMPLE_TAG_VALID
+from scipy.spatial.transform import Rotation
+
+from ground.calibration.model import ARCSEC, U_AXES, V_AXES
+from harness.profile import parse_profile
+from harness.recording.reader import RunReader
+
+
+def read_truth(path: str | Path, profile_text: str, tag_source: str) -> np.ndarray:
+    """(24,) truth in the calibration's order and display units."""
+    profile = parse_profile(profile_text)
+    g, trk = profile.gyros, profile.trackers
+    bias_end, tag_error = _bias_and_tag_error(path, tag_source)
+    ast1 = Rotation.from_rotvec(np.asarray(trk.ast1.misalignment_arcsec) * ARCSEC)   # AST1 axes = body axes
+    axes = _misaligned(np.asarray(g.misalignment_arcsec, float)) @ ast1.as_matrix()   # rows: a' = R1^T a
+    du, dv = np.sum(axes * U_AXES, axis=1) / ARCSEC, np.sum(axes * V_AXES, axis=1) / ARCSEC
+    nominal2 = TRACKER_ALIGNMENTS["ast2"]
+    ast2 = (nominal2.inv() * ast1.inv() * nominal2
+            * Rotation.from_rotvec(np.asarray(trk.ast2.misalignment_arcsec) * ARCSEC)).as_rotvec() / ARCSEC
+    latency = trk.ast1.latency_s if trk.ast1.enabled else trk.ast2.latency_s
+    return np.concatenate([du, dv, g.scale_factor_ppm, g.asym_scale_factor_ppm, bias_end, ast2,
+                           [latency - tag_error]])
+
+
+def _misaligned(misalignment_arcsec: np.ndarray) -> np.ndarray:
+    from icd.geometry import GYRO_AXES
+    duv = misalignment_arcsec.reshape(4, 2) * ARCSEC
+    tilted = GYRO_AXES + duv[:, :1] * U_AXES + duv[:, 1:] * V_AXES
+    return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
+
+
+def _bias_and_tag_error(path, tag_source: str) -> tuple[np.ndarray, float]:
+    """The true bias (deg/h) at the last second, and the mean of (tag - true sampling instant)."""
+    bias = None
+    errors = []
+    for record in RunReader(path).records():
+        truth = record.truth
+        if truth is None:
+            continue
+        bias = np.asarray(truth.gyro_bias_deg_h, float)
+        sample_of = dict(zip(truth.msg_index.tolist(), truth.msg_sample_met.tolist()))
+        if tag_source == "pull":
+            tags = dict(zip(record.pulls["pull_seq"].tolist(), record.pulls["met"].tolist()))
+        else:
+            good = (record.samples["flags"] & SAMPLE_TAG_VALID) != 0
+            tags = dict(zip(record.samples["pull_seq"][good].tolist(), record.samples["time_tag"][good].tolist()))
+        for seq, index, stale in zip(truth.pull_seq.tolist(), truth.pull_index.tolist(), truth.pull_stale.tolist()):
+            if not stale and seq in tags and index in sample_of:
+                errors.append(tags[seq] - sample_of[index])
+    if bias is None:
+        raise ValueError(f"{path}: no truth recorded")
+    return bias, float(np.mean(errors)) if errors else 0.0

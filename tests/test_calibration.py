@@ -1,0 +1,160 @@
+"""Ground calibration (ground.calibration): against closed-form synthetic data of the documented gyro
+and tracker models, and end to end on an emulator run of the Table 4 profile."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ground.calibration import calibrate, model
+from ground.calibration.filter import AlignmentFilter
+from ground.telemetry import CalibrationData, TrackerData
+from harness.cli import main as hil
+from icd.geometry import GYRO_AXES, TRACKER_ALIGNMENTS, gyro_error_axes
+
+ROOT = Path(__file__).resolve().parent.parent
+ARCSEC = np.pi / 648000.0
+# du A-D, dv A-D (arcsec), sf, asf (ppm), bias (deg/h), AST2 misalignment (arcsec), tracker offset (s)
+TRUTH = np.array([480, 438, 839, 839, -272, 308, 266, -302, 209, 357, 480, 303, 5, -3, 4, -6,
+                  0.55, -0.043, 0.04, -0.033, 1333.4, -640.9, -428.3, 0.1])
+RATE = np.radians(0.29)
+
+
+def _synthetic(axes_turns, seed: int = 5, dt: float = 0.01) -> CalibrationData:
+    """Gyro counters and tracker quaternions written from the models' formulas (not the emulators):
+    m_i = (1 + sf) a_i.phi + asf |a_i.phi| + b dt, q_rep = q_BI q_BT exp(m) exp(n) q_BT^-1."""
+    rng = np.random.default_rng(seed)
+    segments = [(20.0, np.zeros(3))]
+    for axis, degrees in axes_turns:
+        duration = round(degrees / 0.29 / dt) * dt        # whole samples: the rates step on sample instants
+        segments += [(duration, np.asarray(axis, float) / np.linalg.norm(axis) * RATE), (20.0, np.zeros(3))]
+    t = np.arange(round(sum(s for s, _ in segments) / dt)) * dt
+    bounds = np.cumsum([0.0] + [s for s, _ in segments])
+    seg = np.clip(np.searchsorted(bounds, t + dt / 2, "right") - 1, 0, len(segments) - 1)
+    w = np.array([w for _, w in segments])[seg]
+    u, v = gyro_error_axes(GYRO_AXES)
+    tilted = GYRO_AXES + TRUTH[0:4, None] * ARCSEC * u + TRUTH[4:8, None] * ARCSEC * v
+    axes = tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
+    x = w @ axes.T * dt
+    m = (1 + TRUTH[8:12] * 1e-6) * x + TRUTH[12:16] * 1e-6 * np.abs(x) + np.radians(TRUTH[16:20] / 3600) * dt
+    arw = np.radians(0.0003) / 60 * np.sqrt(dt) * rng.standard_normal(m.shape)
+    angle = np.vstack([np.zeros(4), np.cumsum(m[:-1] + arw[:-1], axis=0)])
+    angle = np.floor(angle / (0.05 * ARCSEC)) * 0.05 * ARCSEC            # the counters' 0.05 arcsec LSB
+    starts = [Rotation.identity()]                       # piecewise-constant rates: exact attitude
+    for duration, rate in segments:
+        starts.append(starts[-1] * Rotation.from_rotvec(rate * duration))
+    attitude = Rotation.concatenate(starts[:-1])[seg] * Rotation.from_rotvec(w * (t - bounds[seg])[:, None])
+    epochs = np.arange(100, len(t) - 100, 10)
+    trackers = {}
+    for name in ("ast1", "ast2"):
+        nominal = TRACKER_ALIGNMENTS[name]
+        mis = Rotation.from_rotvec(TRUTH[20:23] * ARCSEC) if name == "ast2" else Rotation.identity()
+        noise = Rotation.from_rotvec(rng.standard_normal((len(epochs), 3)) * np.array([4.5, 4.5, 41.0]) * ARCSEC)
+        q_rep = attitude[epochs] * nominal * mis * noise * nominal.inv()
+        trackers[name] = TrackerData(t[epochs] + TRUTH[23], q_rep.as_quat())
+    return CalibrationData(Path("synthetic"), "synthetic", t, angle, trackers)
+
+
+TABLE5_LIKE = [((1, 0, 0), 20), ((-1, 0, 0), 20), ((0, 0, 1), 20), ((0, 0, -1), 20), ((0, 1, 0), 90),
+               ((0, -1, 0), 90), ((1, 1, 1), 40), ((-1, -1, -1), 40)]
+
+
+def _scaled(result):
+    scale = np.array([i.scale for i in model.param_info()])
+    return result.p / scale, np.sqrt(np.diag(result.cov)) / scale
+
+
+def test_recovers_every_parameter_of_the_closed_form_models_within_its_sigma():
+    result = AlignmentFilter().run(_synthetic(TABLE5_LIKE))
+    estimate, sigma = _scaled(result)
+    z = (estimate - TRUTH) / sigma
+    assert np.all(np.abs(z) < 4.0), dict(zip([i.name for i in model.param_info()], z.round(2)))
+    assert 24 * 0.4 < np.sum(z ** 2) < 24 * 2.0            # chi-square, 24 dof: the sigmas are honest
+    assert np.all(sigma < 0.05 * model.PRIOR_SIGMA)        # every parameter observed by these turns
+    for name, rms in result.residual_rms_arcsec.items():   # residuals at the trackers' noise
+        assert rms == pytest.approx([4.5, 4.5, 41.0], rel=0.1), name
+
+
+def test_turns_about_one_axis_leave_the_other_axes_parameters_unobserved_at_their_prior():
+    result = AlignmentFilter().run(_synthetic([((0, 1, 0), 90), ((0, -1, 0), 90)]))
+    estimate, sigma = _scaled(result)
+    # about +Y each gyro's u axis (y x a_i) is normal to the rate: du changes no reading (nor the
+    # parity); dv changes it as the scale factor does, so only their combination is seen
+    assert np.all(sigma[model.DU] > 0.9 * model.PRIOR_SIGMA[model.DU])
+    assert np.all(sigma[model.DV] > 0.1 * model.PRIOR_SIGMA[model.DV])
+    assert np.all(sigma[model.BIAS] < 0.01 * model.PRIOR_SIGMA[model.BIAS])
+    assert np.all(np.abs(estimate) < 3 * model.PRIOR_SIGMA)     # held by the prior, not diverging
+    assert np.all(np.abs(estimate - TRUTH)[model.BIAS] < 4 * sigma[model.BIAS])
+    assert sigma[model.OFFSET] < 0.01                           # the turns' starts and stops time it
+
+
+def test_the_ground_tool_imports_no_fsw_and_no_dynamics():
+    # (the emulators' modules load with harness.recording's reader, whose records hold SecondTruth)
+    code = ("import sys, ground.calibration.command; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('fsw_under_test', 'dynamics')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def table5_start(tmp_path_factory) -> Path:
+    """The Table 4 profile (3,370 s: AST1 alone, AST2 alone, both), build49, serial: the run and its
+    calibration. (The first 575 s of Table 5, X and Z turns only, are not enough: build49's tags still
+    converging there, errors of ms, pull the weak asymmetry/bias combination 6 sigma off.)"""
+    out = tmp_path_factory.mktemp("cal4")
+    assert hil(["run", str(ROOT / "profiles/calibration_2004.toml"), "--fsw", "build49",
+                "--out", str(out / "run"), "--no-progress"]) in (0, 1)
+    assert hil(["calibrate", str(out / "run/run.mcap"), "--out", str(out / "cal")]) == 0
+    return out
+
+
+def test_calibrate_writes_estimates_within_their_sigma_of_the_emulators_truth(table5_start):
+    import json
+    cal = json.loads((table5_start / "cal/calibration.json").read_text())
+    rows = {r["name"]: r for r in cal["parameters"]}
+    assert all(r["observed"] for r in rows.values())
+    z = np.array([(r["estimate"] - r["truth"]) / r["sigma"] for r in rows.values()])
+    assert np.all(np.abs(z) < 4.0), {n: round(float(v), 2) for n, v in zip(rows, z)}
+    assert np.sum(z ** 2) < 24 * 2.0                        # chi-square, 24 dof (measured 30.1)
+    assert rows["tracker_offset"]["estimate"] == pytest.approx(0.1, abs=0.002)
+    text = (table5_start / "cal/report.html").read_text()
+    assert "AST1 is the fiducial" in text and "du_A" in text
+
+
+def test_fsw_params_toml_is_a_profile_block_with_the_calibration(table5_start):
+    import json
+    block = tomllib.loads((table5_start / "cal/fsw_params.toml").read_text())["fsw_params"]
+    cal = {r["name"]: r["estimate"] for r in json.loads((table5_start / "cal/calibration.json").read_text())["parameters"]}
+    assert block["gyro_misalignment_arcsec"][:2] == pytest.approx([cal["du_A"], cal["dv_A"]], abs=0.01)
+    assert block["trk_latency_s"] == pytest.approx(cal["tracker_offset"], abs=1e-6)
+    from harness.profile import parse_profile
+    profile_text = (ROOT / "profiles/ea_spin.toml").read_text()
+    profile = parse_profile(profile_text.split("[fsw_params]")[0] + (table5_start / "cal/fsw_params.toml").read_text())
+    assert profile.fsw_params["gyro_scale_factor_ppm"] == block["gyro_scale_factor_ppm"]
+
+
+def test_build47s_pull_tags_shift_the_offset_and_corrupt_the_calibration(table5_start):
+    import json
+    good = json.loads((table5_start / "cal/calibration.json").read_text())
+    pulled = calibrate(table5_start / "run/run.mcap", "pull")
+    # the MET of the pull is late by the latency, the put delay and 0-10 ms of pull phase
+    offset = {r["name"]: r["estimate"] for r in good["parameters"]}["tracker_offset"]
+    assert 0.002 < offset - pulled.value("tracker_offset") < 0.008
+    rms_good = np.mean([v[0] for v in good["residual_rms_arcsec"].values()])
+    rms_pulled = np.mean([v[0] for v in pulled.residual_rms_arcsec.values()])
+    assert rms_pulled > rms_good
+
+
+def test_a_recording_without_tracker_data_is_refused_naming_the_file(tmp_path):
+    out = tmp_path / "run"
+    profile = tmp_path / "p.toml"
+    text = (ROOT / "profiles/calibration_2005.toml").read_text()
+    profile.write_text(text.replace("[trackers.ast2]\nenabled = true", "[trackers.ast2]\nenabled = false")
+                       + "\n[trackers.ast1]\nenabled = false\n")
+    assert hil(["run", str(profile), "--fsw", "build49", "--duration", "30", "--out", str(out), "--no-progress"]) in (0, 1)
+    assert hil(["calibrate", str(out / "run.mcap"), "--out", str(tmp_path / "cal")]) == 2

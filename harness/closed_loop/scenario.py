@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from devices.bus import PULLS_PER_FRAME
 from devices.sun_sensor import SunSensor, SunSensorParams
 from dynamics import CycleCommand, Dynamics, InitialState, messenger_like
-from harness.closed_loop.commands import command_timeline
+from harness.closed_loop.commands import command_queue
 from harness.closed_loop.motion import DynamicsMotion
 from harness.dispersions import disperse
 from harness.profile import Profile
@@ -77,7 +77,7 @@ class ClosedLoopScenario:
         q0 = Rotation.from_quat(p.motion.initial_attitude)
         sun = np.asarray(loop.sun_direction, float) if loop.sun_direction is not None else q0.apply(SUN_AXIS_B)
         self.sun_i = sun / np.linalg.norm(sun)
-        self.timeline = command_timeline(p)
+        self.ground_commands = command_queue(p)
         self.axes = np.array([w.axis for w in self.params.wheels])
         self.spin_inertia = np.array([w.spin_inertia_kg_m2 for w in self.params.wheels])
         self.command = CycleCommand((0.0,) * len(self.params.wheels))
@@ -145,7 +145,7 @@ class ClosedLoopScenario:
         messages += [self._sun_bytes[j], self._tach_bytes[j]]
         mets += [end, end]
         data = len(ids)
-        due = self.timeline.due(end)
+        due = self.ground_commands.due(end)
         for met, cmd in due:
             ids.append(GroundCommand.CAN_ID), messages.append(cmd.encode()), mets.append(end)
         ids.append(Cycle.CAN_ID), messages.append(Cycle(self.second, j).encode()), mets.append(end)

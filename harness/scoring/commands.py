@@ -1,4 +1,6 @@
 """The profile's ground-command timeline as closed-loop scoring and the control figures read it.
+It is read here only: the harness's sender of GROUND_CMD messages
+(harness.closed_loop.commands.GroundCommandQueue) is built from the same CommandTimeline.
 
 EA windows: the spacecraft is taken to be in EA (spinning at ea_spin_deg_s about +Y, Sun on -Y)
 from the start if [closed_loop] initial_mode is "ea", and again EA_SETTLE_S after each mode "ea"
@@ -41,12 +43,14 @@ class CommandTimeline:
                  commands: Sequence[Command] = ()) -> None:
         self.start = float(start_met)
         self.ea_spin_deg_s = closed_loop.ea_spin_deg_s if closed_loop is not None else EA_SPIN_DEG_S
-        cmds = sorted(commands, key=lambda c: c.at_s)
-        self.marks = [(self.start + c.at_s, _label(c)) for c in cmds]
+        self.initial_mode = closed_loop.initial_mode if closed_loop is not None else "ea"
+        # (MET due, command) in the order they fall due (a stable sort: ties keep the profile's order)
+        self.commands: list[tuple[float, Command]] = [(self.start + c.at_s, c)
+                                                      for c in sorted(commands, key=lambda c: c.at_s)]
+        self.marks = [(t, _label(c)) for t, c in self.commands]
         self.ea: list[tuple[float, float]] = []
-        since = self.start if closed_loop is None or closed_loop.initial_mode == "ea" else None
-        for c in cmds:
-            t = self.start + c.at_s
+        since = self.start if self.initial_mode == "ea" else None
+        for t, c in self.commands:
             if c.mode == "ea" and since is None:
                 since = t + EA_SETTLE_S
             elif (c.mode == "inertial" or c.tcm_dv_m_s is not None) and since is not None:
@@ -55,13 +59,12 @@ class CommandTimeline:
                 since = None
         if since is not None:
             self.ea.append((since, math.inf))
-        off = [self.start + c.at_s for c in cmds if c.bias_estimation is False]
+        off = [t for t, c in self.commands if c.bias_estimation is False]
         self.bias_off_met: float | None = off[0] if off else None
-        tcm = [c for c in cmds if c.tcm_dv_m_s is not None]
-        self.burns = [Burn(self.start + c.at_s, float(c.tcm_dv_m_s),
-                           min(self.start + c.at_s + c.tcm_max_burn_s + BURN_MARGIN_S,
-                               self.start + tcm[k + 1].at_s if k + 1 < len(tcm) else math.inf))
-                      for k, c in enumerate(tcm)]
+        tcm = [(t, c) for t, c in self.commands if c.tcm_dv_m_s is not None]
+        self.burns = [Burn(t, float(c.tcm_dv_m_s),
+                           min(t + c.tcm_max_burn_s + BURN_MARGIN_S, tcm[k + 1][0] if k + 1 < len(tcm) else math.inf))
+                      for k, (t, c) in enumerate(tcm)]
 
     def in_ea(self, met: np.ndarray) -> np.ndarray:
         out = np.zeros(len(met), bool)

@@ -71,8 +71,11 @@ def _parser() -> argparse.ArgumentParser:
                      "calibration.json, fsw_params.toml (a profile's [fsw_params] block) and report.html.")
     k.add_argument("mcap", type=Path, help="a run recording (run.mcap) of a calibration maneuver")
     k.add_argument("--out", type=Path, required=True, help="output folder")
-    k.add_argument("--tags", choices=("fsw", "pull"), default="fsw",
-                   help="IMU time tags: the FSW's (FSW_SAMPLE) or the MET of the pull (Build 4.7's)")
+    k.add_argument("--tags", choices=("imu", "fsw", "pull"), default="imu",
+                   help="IMU time tags: the ground's own fit of the IMU clock counter to MET (default, as the "
+                        "paper's ground did), the FSW's (FSW_SAMPLE), or the MET of the pull (Build 4.7's)")
+    k.add_argument("--no-offset", action="store_true",
+                   help="do not estimate the tracker-to-IMU time offset (the tracker latency left uncorrected)")
     k.add_argument("--compare", type=Path, nargs="*", default=[], metavar="MCAP",
                    help="other maneuver sets whose posterior sigmas the report shows beside")
     return parser
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from ground.calibration.command import run_calibrate
-    return run_calibrate(args.mcap, args.out, args.tags, args.compare)
+    return run_calibrate(args.mcap, args.out, args.tags, args.compare, estimate_offset=not args.no_offset)
 
 
 def _profiles(_args: argparse.Namespace) -> int:

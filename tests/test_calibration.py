@@ -57,7 +57,7 @@ def _synthetic(axes_turns, seed: int = 5, dt: float = 0.01) -> CalibrationData:
         noise = Rotation.from_rotvec(rng.standard_normal((len(epochs), 3)) * np.array([4.5, 4.5, 41.0]) * ARCSEC)
         q_rep = attitude[epochs] * nominal * mis * noise * nominal.inv()
         trackers[name] = TrackerData(t[epochs] + TRUTH[23], q_rep.as_quat())
-    return CalibrationData(Path("synthetic"), "synthetic", t, angle, trackers)
+    return CalibrationData(Path("synthetic"), "synthetic", t, np.arange(len(t)), angle, trackers)
 
 
 TABLE5_LIKE = [((1, 0, 0), 20), ((-1, 0, 0), 20), ((0, 0, 1), 20), ((0, 0, -1), 20), ((0, 1, 0), 90),
@@ -158,3 +158,29 @@ def test_a_recording_without_tracker_data_is_refused_naming_the_file(tmp_path):
                        + "\n[trackers.ast1]\nenabled = false\n")
     assert hil(["run", str(profile), "--fsw", "build49", "--duration", "30", "--out", str(out), "--no-progress"]) in (0, 1)
     assert hil(["calibrate", str(out / "run.mcap"), "--out", str(tmp_path / "cal")]) == 2
+
+
+def test_the_grounds_clock_fit_tags_each_message_to_within_the_put_delay():
+    from ground.telemetry import imu_tags
+    rng = np.random.default_rng(3)
+    imu_seconds = np.arange(200_000) * 0.01                          # a message every 2,500 counts
+    sample_met = 5000.0 + imu_seconds / (1 - 50e-6) + 3e-4 * np.sin(imu_seconds / 1700)   # slow, wandering
+    put = sample_met + 0.0005 + rng.exponential(1.1e-4, len(sample_met))
+    pulls = 5000.0 + 0.0008 + 0.01 * np.arange(int((put[-1] - 5000) / 0.01) + 2)
+    pull_of = np.searchsorted(pulls, put)                            # the first pull after the put reads it
+    counter = np.round(imu_seconds * 250_000).astype(np.int64) % 65536
+    error = imu_tags(counter, pulls[pull_of]) - sample_met
+    assert np.ptp(error) < 1e-4                                      # one constant (latency) plus < 100 us
+    assert 0.0004 < np.median(error) < 0.0007
+
+
+def test_an_uncorrected_tracker_latency_corrupts_the_scale_factors():
+    from ground.calibration.filter import FilterSettings
+    data = _synthetic(TABLE5_LIKE[:4] + TABLE5_LIKE[6:])
+    timed = _scaled(AlignmentFilter().run(data))
+    untimed = _scaled(AlignmentFilter(FilterSettings(estimate_offset=False)).run(data))
+    z_timed = np.abs(timed[0] - TRUTH) / timed[1]
+    z_untimed = np.abs(untimed[0] - TRUTH) / untimed[1]
+    assert z_timed[:23].max() < 4.0
+    # 0.1 s of latency at 0.29 deg/s is 104 arcsec at every start and stop of a turn
+    assert z_untimed[model.SF].max() > 10.0 or z_untimed[model.DU].max() > 10.0

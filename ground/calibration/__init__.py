@@ -35,6 +35,8 @@ class Calibration:
     duration_s: float
     truth: np.ndarray | None = None          # emulator values, read afterwards (scoring only)
     profile_text: str = field(default="", repr=False)
+    imu_tag: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)       # the tags used
+    imu_pull_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)
 
     @property
     def observed(self) -> np.ndarray:
@@ -49,7 +51,7 @@ class Calibration:
         return (self.estimate - self.truth) / self.sigma
 
 
-def calibrate(path: str | Path, tag_source: str = "fsw", settings: FilterSettings = FilterSettings()) -> Calibration:
+def calibrate(path: str | Path, tag_source: str = "imu", settings: FilterSettings = FilterSettings()) -> Calibration:
     data = read_calibration_data(path, tag_source)
     result: FilterResult = AlignmentFilter(settings).run(data)
     info = param_info()
@@ -58,4 +60,5 @@ def calibrate(path: str | Path, tag_source: str = "fsw", settings: FilterSetting
     return Calibration(Path(path), tag_source, [i.name for i in info], [i.unit for i in info], result.p / scale,
                        np.sqrt(np.diag(cov)), PRIOR_SIGMA.copy(), cov,
                        {k: v.tolist() for k, v in result.residual_rms_arcsec.items()}, result.measurements,
-                       result.iterations, data.duration_s, profile_text=data.profile_text)
+                       result.iterations, data.duration_s, profile_text=data.profile_text,
+                       imu_tag=data.imu_tag, imu_pull_seq=data.imu_pull_seq)

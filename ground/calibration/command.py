@@ -7,15 +7,17 @@ from pathlib import Path
 from icd.errors import HilError
 
 from ground.calibration import calibrate
+from ground.calibration.filter import FilterSettings
 from ground.calibration.output import fsw_params_text, write_json, write_report
 from ground.calibration.truth import read_truth
 
 
-def run_calibrate(mcap: Path, out: Path, tag_source: str, compare: list[Path]) -> int:
+def run_calibrate(mcap: Path, out: Path, tag_source: str, compare: list[Path], estimate_offset: bool = True) -> int:
     """0 done, 2 a recording that cannot be calibrated (the message names it)."""
+    settings = FilterSettings(estimate_offset=estimate_offset)
     try:
-        cal = _scored(mcap, tag_source)
-        others = [_scored(path, tag_source) for path in compare]
+        cal = _scored(mcap, tag_source, settings)
+        others = [_scored(path, tag_source, settings) for path in compare]
     except (HilError, ValueError, OSError) as err:
         print(f"hil: cannot calibrate: {err}", file=sys.stderr)
         return 2
@@ -32,8 +34,8 @@ def run_calibrate(mcap: Path, out: Path, tag_source: str, compare: list[Path]) -
     return 0
 
 
-def _scored(path: Path, tag_source: str):
-    cal = calibrate(path, tag_source)
+def _scored(path: Path, tag_source: str, settings: FilterSettings):
+    cal = calibrate(path, tag_source, settings)
     if cal.profile_text:
-        cal.truth = read_truth(path, cal.profile_text, tag_source)
+        cal.truth = read_truth(path, cal.profile_text, cal.imu_pull_seq, cal.imu_tag)
     return cal

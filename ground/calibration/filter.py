@@ -41,6 +41,7 @@ class FilterSettings:
     tracker_about_arcsec: float = 41.0
     attitude_sigma0_arcsec: float = 300.0
     parity_period_s: float = 1.0
+    estimate_offset: bool = True      # False: the tracker tags taken as the epochs (latency uncorrected)
     max_iterations: int = 6
     converged_sigma: float = 0.01      # stop when no parameter moved more than this many sigma
 
@@ -110,7 +111,10 @@ class AlignmentFilter:
     def run(self, data: CalibrationData) -> FilterResult:
         epochs = _epochs(data)
         cum = _Cumulative(data.imu_tag, data.gyro_angle)
-        prior = np.diag(model.PRIOR_SIGMA ** 2)
+        sigma0 = model.PRIOR_SIGMA.copy()
+        if not self.s.estimate_offset:
+            sigma0[OFFSET] = 1e-9
+        prior = np.diag(sigma0 ** 2)
         p_ref = np.zeros(N_PARAMS)
         for iteration in range(1, self.s.max_iterations + 1):
             ref = self._reference(epochs, cum, p_ref)

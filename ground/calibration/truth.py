@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 from icd.geometry import TRACKER_ALIGNMENTS
-from icd.messages import SAMPLE_TAG_VALID
 from scipy.spatial.transform import Rotation
 
 from ground.calibration.model import ARCSEC, U_AXES, V_AXES
@@ -20,11 +19,12 @@ from harness.profile import parse_profile
 from harness.recording.reader import RunReader
 
 
-def read_truth(path: str | Path, profile_text: str, tag_source: str) -> np.ndarray:
-    """(24,) truth in the calibration's order and display units."""
+def read_truth(path: str | Path, profile_text: str, pull_seq: np.ndarray, tags: np.ndarray) -> np.ndarray:
+    """(24,) truth in the calibration's order and display units; pull_seq and tags: the IMU tags the
+    calibration used, by the pull that delivered each message."""
     profile = parse_profile(profile_text)
     g, trk = profile.gyros, profile.trackers
-    bias_end, tag_error = _bias_and_tag_error(path, tag_source)
+    bias_end, tag_error = _bias_and_tag_error(path, dict(zip(pull_seq.tolist(), tags.tolist())))
     ast1 = Rotation.from_rotvec(np.asarray(trk.ast1.misalignment_arcsec) * ARCSEC)   # AST1 axes = body axes
     axes = _misaligned(np.asarray(g.misalignment_arcsec, float)) @ ast1.as_matrix()   # rows: a' = R1^T a
     du, dv = np.sum(axes * U_AXES, axis=1) / ARCSEC, np.sum(axes * V_AXES, axis=1) / ARCSEC
@@ -43,7 +43,7 @@ def _misaligned(misalignment_arcsec: np.ndarray) -> np.ndarray:
     return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
 
 
-def _bias_and_tag_error(path, tag_source: str) -> tuple[np.ndarray, float]:
+def _bias_and_tag_error(path, tags: dict[int, float]) -> tuple[np.ndarray, float]:
     """The true bias (deg/h) at the last second, and the mean of (tag - true sampling instant)."""
     bias = None
     errors = []
@@ -53,13 +53,8 @@ def _bias_and_tag_error(path, tag_source: str) -> tuple[np.ndarray, float]:
             continue
         bias = np.asarray(truth.gyro_bias_deg_h, float)
         sample_of = dict(zip(truth.msg_index.tolist(), truth.msg_sample_met.tolist()))
-        if tag_source == "pull":
-            tags = dict(zip(record.pulls["pull_seq"].tolist(), record.pulls["met"].tolist()))
-        else:
-            good = (record.samples["flags"] & SAMPLE_TAG_VALID) != 0
-            tags = dict(zip(record.samples["pull_seq"][good].tolist(), record.samples["time_tag"][good].tolist()))
-        for seq, index, stale in zip(truth.pull_seq.tolist(), truth.pull_index.tolist(), truth.pull_stale.tolist()):
-            if not stale and seq in tags and index in sample_of:
+        for seq, index in zip(truth.pull_seq.tolist(), truth.pull_index.tolist()):
+            if seq in tags and index in sample_of:
                 errors.append(tags[seq] - sample_of[index])
     if bias is None:
         raise ValueError(f"{path}: no truth recorded")

@@ -2,8 +2,13 @@
 must emerge from the models (AAS 06-086 Figs 9 and 13, the TCM's burn termination), judged
 against the dynamics' truth channels, over serial and CAN.
 
-Runs are shared per module: the TCM profile (160 s) per build, and the EA profile cut to 800 s
-(its 600 s warm-up, then the burst at ~675 s scored)."""
+Runs are shared per module, each (profile, FSW, link) run once: the TCM profile (160 s) per build
+and Build 4.9 over CAN, the EA profile cut to 740 s per build (bursts at ~88, ~286, ~484 and
+~688-717 s: the last in the scored part after the 600 s warm-up, the first three with the 150 s
+after each that the Fig 9 tests read), and Build 4.7 with bias estimation commanded off. They are
+started together when the module's first test starts (only those the selected tests read), one
+per core at a time (a virtual-time run is the harness and the FSW taking turns: about one core);
+each test waits for the runs it reads, and the real-time test waits for all of them first."""
 from __future__ import annotations
 
 import json
@@ -11,6 +16,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -20,12 +26,13 @@ from harness.options import RunOptions
 from harness.profile import EA_SPIN_DEG_S, load_profile
 from harness.runner import run
 from icd.messages import FswAttitude, FswControl
+from run_pool import RunPool, wanted
 from run_tables import load
 
 ROOT = Path(__file__).parent.parent
 EA = ROOT / "profiles" / "ea_closed_loop.toml"
 TCM = ROOT / "profiles" / "tcm_closed_loop.toml"
-EA_DURATION = "800"
+EA_DURATION = "740"
 
 
 def hil(profile: Path, fsw: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict, Path]:
@@ -40,15 +47,63 @@ def failed(summary: dict, profile: Path) -> set[str]:
     return {c.metric for c in load_profile(profile).criteria if c.label in names}
 
 
-@pytest.fixture(scope="module")
-def ea_runs(tmp_path_factory):
-    return {fsw: hil(EA, fsw, tmp_path_factory.mktemp(f"ea-{fsw}"), "--duration", EA_DURATION)
-            for fsw in ("build47", "build49")}
+def bias_off_profile(folder: Path) -> Path:
+    """The EA profile with a ground command turning bias estimation off at 610 s."""
+    profile = folder / "ea_bias_off.toml"
+    profile.write_text(EA.read_text() + "\n[[commands]]\nat_s = 610.0\nbias_estimation = false\n")
+    return profile
+
+
+# fixture -> the runs it reads: key -> (profile (or how to write it into a folder), fsw, arguments)
+RUNS: dict[str, dict[tuple[str, ...], tuple[Path | Callable[[Path], Path], str, tuple[str, ...]]]] = {
+    "ea_runs": {("ea", "build47"): (EA, "build47", ("--duration", EA_DURATION)),
+                ("ea", "build49"): (EA, "build49", ("--duration", EA_DURATION))},
+    "tcm_runs": {("tcm", "build47"): (TCM, "build47", ()),
+                 ("tcm", "build49"): (TCM, "build49", ())},
+    "tcm_can_run": {("tcm", "build49", "can"): (TCM, "build49", ("--link", "can"))},
+    "bias_off_run": {("bias-off", "build47"): (bias_off_profile, "build47", ("--duration", "680"))},
+}
 
 
 @pytest.fixture(scope="module")
-def tcm_runs(tmp_path_factory):
-    return {fsw: hil(TCM, fsw, tmp_path_factory.mktemp(f"tcm-{fsw}")) for fsw in ("build47", "build49")}
+def pool(request, tmp_path_factory):
+    def job(folder: Path, profile, fsw: str, extra: tuple[str, ...]):
+        return hil(profile if isinstance(profile, Path) else profile(folder), fsw, folder / "out", *extra)
+    runs, needed = RunPool(), wanted(request)
+    for name, jobs in RUNS.items():
+        if name in needed and not (name == "tcm_can_run" and not netns.unshare_available()):
+            for key, (profile, fsw, extra) in jobs.items():
+                runs.submit(key, job, tmp_path_factory.mktemp("-".join(key)), profile, fsw, extra)
+    yield runs
+    runs.close()
+
+
+@pytest.fixture
+def quiet_host(pool):
+    """For timing-sensitive tests: none of this module's runs still going."""
+    pool.drain()
+
+
+@pytest.fixture
+def ea_runs(pool):
+    return {fsw: pool.get(("ea", fsw)) for fsw in ("build47", "build49")}
+
+
+@pytest.fixture
+def tcm_runs(pool):
+    return {fsw: pool.get(("tcm", fsw)) for fsw in ("build47", "build49")}
+
+
+@pytest.fixture
+def tcm_can_run(pool):
+    if not netns.unshare_available():
+        pytest.skip("no private network namespace here for udp_multicast")
+    return pool.get(("tcm", "build49", "can"))
+
+
+@pytest.fixture
+def bias_off_run(pool):
+    return pool.get(("bias-off", "build47"))
 
 
 def spin_deg_s(out: Path) -> tuple[np.ndarray, np.ndarray, object]:
@@ -79,7 +134,8 @@ def test_ea_closed_loop_fails_build47_on_the_dip_and_the_bias_and_passes_build49
             assert c["name"] in done.stdout
     done, summary, _ = ea_runs["build49"]
     assert done.returncode == 0, done.stdout + done.stderr
-    assert summary["metrics"]["wheel_commands_missing"] == 0 and summary["metrics"]["control_cycles"] == 200 * 50
+    m = summary["metrics"]
+    assert m["wheel_commands_missing"] == 0 and m["control_cycles"] == (int(EA_DURATION) - 600) * 50   # 600 s warm-up
 
 
 @pytest.mark.slow
@@ -148,12 +204,10 @@ def test_tcm_fails_build47_on_the_dv_and_passes_build49(tcm_runs):
 
 
 @pytest.mark.slow
-def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tmp_path):
-    if not netns.unshare_available():
-        pytest.skip("no private network namespace here for udp_multicast")
-    done, summary, _ = hil(TCM, "build49", tmp_path, "--link", "can")
+def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tcm_can_run):
+    done, summary, out = tcm_can_run
     assert done.returncode == 0, done.stdout + done.stderr
-    a, b = load(tcm_runs["build49"][2] / "run.mcap"), load(tmp_path / "run.mcap")
+    a, b = load(tcm_runs["build49"][2] / "run.mcap"), load(out / "run.mcap")
     for name in ("wheel_cmds", "thruster_cmds", "samples"):
         assert all(getattr(x, name).tobytes() == getattr(y, name).tobytes()       # bytes: NaN rates compare equal
                    for x, y in zip(a.batch.records, b.batch.records))
@@ -163,7 +217,7 @@ def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tmp_pat
     assert [m.to_dict() for m in a.messages(FswControl)] == [m.to_dict() for m in b.messages(FswControl)]
 
 
-def test_closed_loop_realtime_answers_every_cycle_in_time(tmp_path):
+def test_closed_loop_realtime_answers_every_cycle_in_time(quiet_host, tmp_path):
     done, summary, _ = hil(TCM, "build49", tmp_path, "--clock", "realtime", "--duration", "32")
     assert done.returncode in (0, 1), done.stdout + done.stderr     # 32 s: no burn to score yet
     run = load(tmp_path / "run.mcap")
@@ -183,7 +237,7 @@ def test_replay_refuses_a_closed_loop_recording(tcm_runs, tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="gcc/make not installed")
-def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_command(tmp_path):
+def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_command(quiet_host, tmp_path):
     """The C example answers SYNC only: the harness waits for WHEEL_CMD, then ends the run (exit 3)."""
     subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "c_fsw"), f"O={tmp_path}", "CC=gcc"], check=True)
     result = run(load_profile(TCM), RunOptions(fsw=str(tmp_path / "minimal_fsw"), out_dir=tmp_path / "run",
@@ -192,14 +246,11 @@ def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_com
 
 
 @pytest.mark.slow
-def test_bias_estimation_off_zeroes_the_estimate_and_the_true_spin_follows(tmp_path):
+def test_bias_estimation_off_zeroes_the_estimate_and_the_true_spin_follows(bias_off_run):
     """Fig 3's end, on a short run: after the ground command the estimate is zero (and stays), and
     the controller then holds "IMU rate - 0" at the command, so the true spin settles at the
     command less the true body bias about +Y (truth), within the gyro noise."""
-    text = EA.read_text() + "\n[[commands]]\nat_s = 610.0\nbias_estimation = false\n"
-    profile = tmp_path / "ea_bias_off.toml"
-    profile.write_text(text)
-    done, summary, out = hil(profile, "build47", tmp_path / "run", "--duration", "680")
+    done, summary, out = bias_off_run
     assert done.returncode in (0, 1), done.stdout + done.stderr
     met, spin, run = spin_deg_s(out)
     after = [m for m in run.messages(FswControl) if m.second >= 10000 + 609]

@@ -1,5 +1,8 @@
 """The issue's "done when": the paper's burst profile, run by the `hil` command as a user would,
-fails Build 4.7 with the failing criteria named and passes Build 4.9, over serial and over CAN."""
+fails Build 4.7 with the failing criteria named and passes Build 4.9, over serial and over CAN.
+
+The four runs (build, link) start together when the module's first test starts, one per core at
+a time (tests/run_pool.py); each test waits for its own."""
 import json
 import subprocess
 import sys
@@ -8,10 +11,13 @@ from pathlib import Path
 import pytest
 
 from harness import netns
+from run_pool import RunPool, param, selected
 
 ROOT = Path(__file__).parent.parent
 BURST = ROOT / "profiles" / "paper_burst.toml"
 LINK_NAMES = {"serial": "serial", "can": "canfd"}   # summary.json names the framing: CAN FD by default
+# 700 s keep one scored burst (warm-up 450 s); the whole profile is `make bench`'s to time
+DURATION = {"build47": ("--duration", "700"), "build49": ()}
 
 
 def hil(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -19,18 +25,45 @@ def hil(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300)
 
 
-def run_burst(fsw: str, link: str, out: Path, *duration: str) -> tuple[subprocess.CompletedProcess, dict]:
+def run_burst(fsw: str, link: str, out: Path, *duration: str) -> tuple[subprocess.CompletedProcess, dict, Path]:
+    done = hil("run", str(BURST), "--fsw", fsw, "--link", link, "--out", str(out), *duration, cwd=ROOT)
+    return done, json.loads((out / "summary.json").read_text()), out
+
+
+def _can_skip(link: str) -> None:
     if link == "can" and not netns.unshare_available():
         pytest.skip("no private network namespace here for udp_multicast")
-    done = hil("run", str(BURST), "--fsw", fsw, "--link", link, "--out", str(out), *duration, cwd=ROOT)
-    return done, json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def pool(request, tmp_path_factory):
+    runs = RunPool()
+    for item in selected(request):
+        link = param(item, "link")
+        for fsw in DURATION:
+            if f"{fsw}_run" in item.fixturenames and (fsw, link) not in runs.futures \
+                    and (link != "can" or netns.unshare_available()):
+                runs.submit((fsw, link), run_burst, fsw, link, tmp_path_factory.mktemp(f"{fsw}-{link}"), *DURATION[fsw])
+    yield runs
+    runs.close()
+
+
+@pytest.fixture
+def build47_run(pool, link):
+    _can_skip(link)
+    return pool.get(("build47", link))
+
+
+@pytest.fixture
+def build49_run(pool, link):
+    _can_skip(link)
+    return pool.get(("build49", link))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["serial", "can"])
-def test_build47_fails_the_burst_profile_with_the_failures_named(link, tmp_path):
-    # 700 s keep one scored burst (warm-up 450 s); the whole profile is `make bench`'s to time
-    done, summary = run_burst("build47", link, tmp_path, "--duration", "700")
+def test_build47_fails_the_burst_profile_with_the_failures_named(link, build47_run):
+    done, summary, out = build47_run
     assert done.returncode == 1, done.stdout + done.stderr
     failed = [c["name"] for c in summary["criteria"] if not c["passed"]]
     # the paper's defects, each caught: MET tags, spikes at skips, two rejections per stale, no skip detection
@@ -43,13 +76,13 @@ def test_build47_fails_the_burst_profile_with_the_failures_named(link, tmp_path)
     assert metrics["rejected_samples"] == 2 * metrics["stale_truth"]
     assert (summary["fsw"], summary["link"], summary["passed"]) == ("build47", LINK_NAMES[link], False)
     for name in ("run.mcap", "junit.xml", "report.html"):
-        assert (tmp_path / name).stat().st_size > 0
+        assert (out / name).stat().st_size > 0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["serial", "can"])
-def test_build49_passes_the_burst_profile(link, tmp_path):
-    done, summary = run_burst("build49", link, tmp_path)
+def test_build49_passes_the_burst_profile(link, build49_run):
+    done, summary, _ = build49_run
     assert done.returncode == 0, done.stdout + done.stderr
     metrics = summary["metrics"]
     assert summary["passed"] and all(c["passed"] for c in summary["criteria"])

@@ -1,11 +1,16 @@
 """Issue 3's acceptance through the bench as a user runs it: `hil run` with Build 4.9 over serial,
-scored against the emulator's truth (the profiles state the limits; here they are checked too)."""
+scored against the emulator's truth (the profiles state the limits; here they are checked too).
+
+The three profile runs start together when the module's first test starts, one per core at a time
+(tests/run_pool.py); each test waits for its own."""
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from run_pool import RunPool, wanted
 
 ROOT = Path(__file__).parent.parent
 
@@ -17,9 +22,37 @@ def run_profile(name: str, out: Path, fsw: str = "build49") -> tuple[int, dict]:
     return done.returncode, json.loads((out / "summary.json").read_text())["metrics"]
 
 
+PROFILE_RUNS = ("quantised_covariance", "covariance_fix", "tracker_outage")     # each a fixture of its name
+
+
+@pytest.fixture(scope="module")
+def pool(request, tmp_path_factory):
+    runs, needed = RunPool(), wanted(request)
+    for name in PROFILE_RUNS:
+        if name in needed:
+            runs.submit(name, run_profile, name, tmp_path_factory.mktemp(name))
+    yield runs
+    runs.close()
+
+
+@pytest.fixture
+def quantised_covariance(pool):
+    return pool.get("quantised_covariance")
+
+
+@pytest.fixture
+def covariance_fix(pool):
+    return pool.get("covariance_fix")
+
+
+@pytest.fixture
+def tracker_outage(pool):
+    return pool.get("tracker_outage")
+
+
 @pytest.mark.slow
-def test_quantised_covariance_rejects_about_half_and_toggles_6_7(tmp_path):
-    code, m = run_profile("quantised_covariance", tmp_path)
+def test_quantised_covariance_rejects_about_half_and_toggles_6_7(quantised_covariance):
+    code, m = quantised_covariance
     assert code == 0
     assert 35.0 <= m["tracker_rejections_pct"] <= 65.0          # Fig 15: "roughly 50 %"
     assert m["attitude_status_toggles_6_7"] > 50 and set(m["attitude_status_seconds"]) <= {"6", "7"}
@@ -28,14 +61,14 @@ def test_quantised_covariance_rejects_about_half_and_toggles_6_7(tmp_path):
 
 
 @pytest.mark.slow
-def test_covariance_fix_removes_the_rejections(tmp_path):
-    code, m = run_profile("covariance_fix", tmp_path)
+def test_covariance_fix_removes_the_rejections(covariance_fix):
+    code, m = covariance_fix
     assert code == 0 and m["tracker_rejections_pct"] < 2.0 and m["attitude_resets"] == 0
 
 
 @pytest.mark.slow
-def test_tracker_outage_longer_than_50_s_resets_once_and_recovers(tmp_path):
-    code, m = run_profile("tracker_outage", tmp_path)
+def test_tracker_outage_longer_than_50_s_resets_once_and_recovers(tracker_outage):
+    code, m = tracker_outage
     assert code == 0 and m["attitude_resets"] == 1
     assert m["attitude_error_max_arcsec"] < 60.0 and m["tracker_only_seconds"] == 0
 

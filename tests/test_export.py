@@ -27,6 +27,7 @@ from harness.recording import Frames, RunReader, RunRecorder, writer
 from harness.options import RunOptions
 from harness.runner import run
 from icd_strategies import can_wire
+from run_pool import RunPool, cores
 
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH = 1_091_513_756.0                 # 2004-08-03 06:15:56 UTC, written out independently
@@ -124,10 +125,16 @@ def _can_run(tmp: Path, fd: bool) -> Path:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    out = {"serial": _serial_run(tmp_path_factory.mktemp("serial"))}
+    """The serial run in this process while the CAN runs go on beside it (tests/run_pool.py)."""
+    pool = RunPool(max(1, cores() - 1))
     if netns.unshare_available():
-        out["canfd"] = _can_run(tmp_path_factory.mktemp("canfd"), fd=True)
-        out["can"] = _can_run(tmp_path_factory.mktemp("can"), fd=False)
+        pool.submit("canfd", _can_run, tmp_path_factory.mktemp("canfd"), True)
+        pool.submit("can", _can_run, tmp_path_factory.mktemp("can"), False)
+    try:
+        out = {"serial": _serial_run(tmp_path_factory.mktemp("serial"))}
+        out.update({name: pool.get(name) for name in pool.futures})
+    finally:
+        pool.close()
     return out
 
 

@@ -25,6 +25,7 @@ from harness.recording import FAULTS
 from harness.scenario import Scenario
 from icd.framing import Frame, can_segments, make_framing
 from icd.messages import SAMPLE_TAG_VALID, FswSecond, ImuPull, Sync, TrackerMessage
+from run_pool import RunPool, wanted
 from run_tables import Run, load
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -104,6 +105,8 @@ def test_probabilities_above_one_message_are_refused():
 
 
 # --- end to end: three links, one seed ----------------------------------------------------------
+# The module's six runs (this profile and noisy_bus, on each link) start together when its first
+# test starts, one per core at a time (tests/run_pool.py); each test waits for the runs it reads.
 
 def _cli(out: Path, profile: str, *args: str) -> subprocess.CompletedProcess:
     out.mkdir(parents=True, exist_ok=True)
@@ -113,14 +116,39 @@ def _cli(out: Path, profile: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
 
 
+NOISY_BUS = ROOT / "profiles" / "noisy_bus.toml"
+PROFILES = {"runs": ("faults", PROFILE), "noisy_runs": ("noisy", NOISY_BUS)}   # fixture: (name, profile)
+
+
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> dict[str, Run]:
+def pool(request, tmp_path_factory):
+    runs, needed = RunPool(), wanted(request)
+    for fixture, (name, profile) in PROFILES.items():
+        if fixture in needed and netns.unshare_available():      # every test reading them needs CAN
+            text = profile if isinstance(profile, str) else profile.read_text()
+            for link, args in LINKS.items():
+                runs.submit((name, link), _cli, tmp_path_factory.mktemp(f"{name}-{link}"), text, *args)
+    yield runs
+    runs.close()
+
+
+def _out(done: subprocess.CompletedProcess) -> Path:
+    return Path(done.args[done.args.index("--out") + 1])
+
+
+@pytest.fixture(scope="module")
+def runs(pool) -> dict[str, Run]:
     out = {}
-    for link, args in LINKS.items():
-        done = _cli(tmp_path_factory.mktemp(link), PROFILE, *args)
+    for link in LINKS:
+        done = pool.get(("faults", link))
         assert done.returncode in (0, 1), done.stdout + done.stderr
-        out[link] = load(Path(done.args[done.args.index("--out") + 1]) / "run.mcap")
+        out[link] = load(_out(done) / "run.mcap")
     return out
+
+
+@pytest.fixture
+def noisy_runs(pool) -> dict[str, subprocess.CompletedProcess]:
+    return {link: pool.get(("noisy", link)) for link in LINKS}
 
 
 def _serial_id(frame: bytes) -> int:
@@ -191,13 +219,11 @@ def test_classic_can_counts_corrupted_messages_as_the_other_links(runs):
 
 
 @needs_unshare
-def test_noisy_bus_gives_the_same_verdict_on_every_link(tmp_path):
-    profile = (ROOT / "profiles" / "noisy_bus.toml").read_text()
+def test_noisy_bus_gives_the_same_verdict_on_every_link(noisy_runs):
     summaries, codes = {}, {}
-    for link, args in LINKS.items():
-        done = _cli(tmp_path / link, profile, *args)
+    for link, done in noisy_runs.items():
         codes[link] = done.returncode
-        summaries[link] = json.loads((tmp_path / link / "out" / "summary.json").read_text())
+        summaries[link] = json.loads((_out(done) / "summary.json").read_text())
     assert codes["serial"] == codes["canfd"] == codes["can"] in (0, 1), codes
     verdicts = {link: [(c["name"], c["value"], c["passed"]) for c in s["criteria"]] for link, s in summaries.items()}
     assert verdicts["serial"] == verdicts["canfd"] == verdicts["can"]
@@ -229,7 +255,7 @@ def test_build49_loses_its_drift_model_when_the_pull_before_a_burst_start_is_los
     """noisy_bus holds two burst starts in 500 s; the drift period needs both. The last pull of
     the second before the first one lost on the link makes that second's count a guess, which
     Build 4.9 rightly refuses as a burst start: no drift model, mid-window tags (~2.9 ms RMS)."""
-    profile = load_profile(ROOT / "profiles" / "noisy_bus.toml").model_copy(update={"faults": FaultsSection()})
+    profile = load_profile(NOISY_BUS).model_copy(update={"faults": FaultsSection()})
     t0 = profile.run.start_met + profile.scoring.warmup_s
     truth = {f.second: f.truth.messages_in_second for f in Scenario(profile).major_frames(profile.run.duration_s)}
     starts = [s for s in sorted(truth) if truth[s] != 100 and all(truth.get(s - k) == 100 for k in range(1, 31))]

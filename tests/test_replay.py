@@ -25,6 +25,7 @@ from harness.replay import replay
 from harness.runner import run
 from icd.errors import HilError
 from icd.messages import FswAttitude, FswAttitudeCov, FswSecond
+from run_pool import RunPool, param, selected
 from run_tables import load
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -140,17 +141,44 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
 
 
-@needs_unshare
-@pytest.mark.parametrize("fd", [True, False], ids=["canfd", "classic"])
-def test_can_replay_reproduces_its_metrics(tmp_path, fd):
+def _can_run_and_replay(tmp_path: Path, fd: bool) -> list[subprocess.CompletedProcess]:
+    """A run over CAN (FD or classic), then its recording replayed into Build 4.9."""
     (tmp_path / "p.toml").write_text(PROFILE.replace("duration_s = 4.0", "duration_s = 3.0"))
     link = ["--link", "can"] + ([] if fd else ["--classic-can"])
-    done = _cli("run", str(tmp_path / "p.toml"), "--out", str(tmp_path / "orig"), *link)
-    assert done.returncode == 0, done.stdout + done.stderr
-    done = _cli("replay", str(tmp_path / "orig" / "run.mcap"), "--fsw", "build49", "--out", str(tmp_path / "again"))
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert _differences(_metrics(tmp_path / "orig"), _metrics(tmp_path / "again")) == []
-    before, after = _frames(tmp_path / "orig" / "run.mcap", "down"), _frames(tmp_path / "again" / "run.mcap", "down")
+    done = [_cli("run", str(tmp_path / "p.toml"), "--out", str(tmp_path / "orig"), *link)]
+    if done[0].returncode == 0:
+        done.append(_cli("replay", str(tmp_path / "orig" / "run.mcap"), "--fsw", "build49",
+                         "--out", str(tmp_path / "again")))
+    return done
+
+
+@pytest.fixture(scope="module")
+def can_pool(request, tmp_path_factory):
+    """Both links' run-and-replay started together, one per core at a time (tests/run_pool.py)."""
+    runs = RunPool()
+    if netns.unshare_available():
+        for fd in dict.fromkeys(param(item, "fd") for item in selected(request)
+                                if "can_replayed" in item.fixturenames):
+            runs.submit(fd, _can_run_and_replay, tmp_path_factory.mktemp("canfd" if fd else "can"), fd)
+    yield runs
+    runs.close()
+
+
+@pytest.fixture
+def can_replayed(can_pool, fd) -> Path:
+    done = can_pool.get(fd)
+    for step in done:
+        assert step.returncode == 0, step.stdout + step.stderr
+    assert len(done) == 2
+    return Path(done[0].args[done[0].args.index("--out") + 1]).parent
+
+
+@needs_unshare
+@pytest.mark.parametrize("fd", [True, False], ids=["canfd", "classic"])
+def test_can_replay_reproduces_its_metrics(can_replayed, fd):
+    orig, again = can_replayed / "orig", can_replayed / "again"
+    assert _differences(_metrics(orig), _metrics(again)) == []
+    before, after = _frames(orig / "run.mcap", "down"), _frames(again / "run.mcap", "down")
     assert after.data == before.data and np.array_equal(after.fault, before.fault)
     assert (before.fault == 2).any()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -43,8 +44,17 @@ def _figures(folder: Path) -> dict:
     return data
 
 
-def test_a_campaign_resumes_without_running_finished_seeds_again(tmp_path):
-    assert _campaign(tmp_path, "mc", "--seeds", "2") in (0, 1)
+@pytest.fixture(scope="module")
+def two_seeds(tmp_path_factory) -> Path:
+    """One 2-seed campaign on the embedded cluster, read by every test that needs one: tests that
+    go on in a campaign folder take a copy of it."""
+    tmp = tmp_path_factory.mktemp("two-seeds")
+    assert _campaign(tmp, "mc", "--seeds", "2") in (0, 1)
+    return tmp / "mc"
+
+
+def test_a_campaign_resumes_without_running_finished_seeds_again(two_seeds, tmp_path):
+    shutil.copytree(two_seeds, tmp_path / "mc")
     first = {s: (tmp_path / "mc" / f"seed_{s}" / "run.mcap").stat().st_mtime_ns for s in (1, 2)}
     assert _campaign(tmp_path, "mc", "--seeds", "3") in (0, 1)
     assert {s: (tmp_path / "mc" / f"seed_{s}" / "run.mcap").stat().st_mtime_ns for s in (1, 2)} == first
@@ -52,8 +62,8 @@ def test_a_campaign_resumes_without_running_finished_seeds_again(tmp_path):
     assert json.loads((tmp_path / "mc" / "seed_3" / "summary.json").read_text())["seed"] == 3
 
 
-def test_another_campaign_in_the_same_folder_is_refused(tmp_path, capsys):
-    assert _campaign(tmp_path, "mc", "--seeds", "1") in (0, 1)
+def test_another_campaign_in_the_same_folder_is_refused(two_seeds, tmp_path, capsys):
+    shutil.copytree(two_seeds, tmp_path / "mc")
     assert _campaign(tmp_path, "mc", "--seeds", "1", "--duration", "5") == 2
     assert "holds another campaign (duration differ)" in capsys.readouterr().err
 
@@ -84,7 +94,7 @@ def _start(cmd: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env, cwd=ROOT)
 
 
-def test_a_separately_started_cluster_gives_the_embedded_cluster_s_figures(tmp_path):
+def test_a_separately_started_cluster_gives_the_embedded_cluster_s_figures(two_seeds, tmp_path):
     """`dask scheduler` and two `dask worker`s on 127.0.0.1, against the default LocalCluster."""
     file = tmp_path / "scheduler.json"
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
@@ -109,8 +119,7 @@ def test_a_separately_started_cluster_gives_the_embedded_cluster_s_figures(tmp_p
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-    assert _campaign(tmp_path, "local", "--seeds", "2") in (0, 1)
-    remote, local = _figures(tmp_path / "remote"), _figures(tmp_path / "local")
+    remote, local = _figures(tmp_path / "remote"), _figures(two_seeds)
     assert remote == local and len(local["runs"]) == 2
     assert local["consistency"]["nees"]["runs"] == 2          # the attitude ensemble was formed
 

@@ -1,6 +1,8 @@
 """The `hil` command: exit codes, messages, and rescoring a recorded run."""
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from pathlib import Path
 
@@ -224,26 +226,35 @@ def test_a_duration_within_the_warm_up_is_refused_before_anything_starts(tmp_pat
     assert not (tmp_path / "o" / "run.mcap").exists()
 
 
-def test_the_metric_registry_is_what_the_docs_list_and_what_runs_write(tmp_path):
+@pytest.fixture(scope="module")
+def paper_burst_500(tmp_path_factory) -> tuple[int, str, Path]:
+    """`hil run paper_burst --duration 500` (Build 4.9, uncalibrated): exit code, console, folder."""
+    out = tmp_path_factory.mktemp("paper_burst") / "o"
+    console = io.StringIO()
+    with contextlib.redirect_stdout(console):
+        code = main(["run", "paper_burst", "--duration", "500", "--out", str(out), "--no-progress"])
+    return code, console.getvalue(), out
+
+
+def test_the_metric_registry_is_what_the_docs_list_and_what_runs_write(paper_burst_500):
     from harness.metrics import METRICS, markdown
     doc = Path(__file__).resolve().parent.parent / "docs" / "METRICS.md"
     assert doc.read_text() == markdown()
-    main(["run", "paper_burst", "--duration", "460", "--out", str(tmp_path / "o"), "--no-progress"])
-    written = json.loads((tmp_path / "o" / "summary.json").read_text())["metrics"]
+    written = json.loads((paper_burst_500[2] / "summary.json").read_text())["metrics"]
     assert set(written) <= set(METRICS), set(written) - set(METRICS)
     assert len(written) > 100
 
 
-def test_an_uncalibrated_pass_says_so_and_names_what_it_found_failing(tmp_path, capsys):
+def test_an_uncalibrated_pass_says_so_and_names_what_it_found_failing(paper_burst_500):
     """paper_burst loads no gyro calibration: the verdict comes with the notes, on the console,
     in summary.json and beside the banner of the report."""
-    assert main(["run", "paper_burst", "--duration", "500", "--out", str(tmp_path / "o"), "--no-progress"]) == 0
-    out = capsys.readouterr().out
-    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    code, out, folder = paper_burst_500
+    assert code == 0
+    summary = json.loads((folder / "summary.json").read_text())
     assert summary["notes"] and summary["notes"][0].startswith("uncalibrated FSW")
     assert summary["metrics"]["gyro_calibration_gap_arcsec"] == 839.0        # Table 7's largest du, dv
     assert all(f"hil: NOTE: {note}" in out for note in summary["notes"])
-    report = (tmp_path / "o" / "report.html").read_text()
+    report = (folder / "report.html").read_text()
     assert report.index("uncalibrated FSW") < report.index("<table")
     # with the calibration the bias truth already holds, the filter's bias error is small
     assert summary["metrics"]["bias_error_max_deg_h"] < 0.02

@@ -3,7 +3,10 @@ end to end (3 seeds of a short profile; the 20-seed acceptance ensemble is not r
 from __future__ import annotations
 
 import json
+import multiprocessing
 import xml.etree.ElementTree as ET
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +22,7 @@ from harness.ensemble import RunOutcome, aggregate
 from harness.profile import parse_profile
 from harness.scenario import Scenario
 from harness.scoring.consistency import autocorrelation_time, chi2_mean_interval
+from run_pool import cores
 from synthetic_attitude import ARCSEC, AttitudeRun, record_attitude
 
 BASE = '[run]\nname = "mc"\nduration_s = 3.0\n[gyros]\nbrw_deg_h_rt_h = 0.0\n'
@@ -121,24 +125,35 @@ def test_relative_misalignment_closed_forms():
     assert np.allclose(relative_misalignment_arcsec((10, 0, 0), (0, 0, 0)), (0, 0, -10), atol=1e-3)
 
 
-def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> list[RunOutcome]:
-    out = []
+def _outcome(d: Path, scale: float, seed: int, seconds: int) -> RunOutcome:
     text = BASE + '[[criteria]]\nmetric = "attitude_error_max_arcsec"\nmax = 15.0\n'
-    for seed in range(n_runs):
-        rng = np.random.default_rng(100 + seed)
-        run = AttitudeRun(seconds=seconds, att_error=rng.standard_normal((seconds, 3)) * 5 * ARCSEC * scale,
-                          bias_error=rng.standard_normal((seconds, 3)) * 0.01 * scale,
-                          chi2=scale ** 2 * rng.chisquare(3, seconds))
-        d = tmp_path / f"s{scale}_{seed}"
-        d.mkdir()
-        record_attitude(d / "run.mcap", run, profile_text=text)
-        summary, _ = analyse_recording(d / "run.mcap", d)          # what a run writes: summary and series
-        out.append(RunOutcome(seed, 0 if summary.passed else 1, str(d), 1.0, summary.to_dict()))
-    return out
+    rng = np.random.default_rng(100 + seed)
+    run = AttitudeRun(seconds=seconds, att_error=rng.standard_normal((seconds, 3)) * 5 * ARCSEC * scale,
+                      bias_error=rng.standard_normal((seconds, 3)) * 0.01 * scale,
+                      chi2=scale ** 2 * rng.chisquare(3, seconds))
+    d.mkdir()
+    record_attitude(d / "run.mcap", run, profile_text=text)
+    summary, _ = analyse_recording(d / "run.mcap", d)          # what a run writes: summary and series
+    return RunOutcome(seed, 0 if summary.passed else 1, str(d), 1.0, summary.to_dict())
 
 
-def test_ensemble_nees_inside_for_consistent_runs_and_outside_for_overconfident(tmp_path):
-    good = aggregate("mc", ["att"], "synthetic", "serial", _outcomes(tmp_path, 1.0))
+def _outcomes(tmp_path, scale: float, n_runs: int = 3, seconds: int = 400) -> list[RunOutcome]:
+    """n_runs synthetic runs (seeded: the same arguments give the same runs), each scored and written
+    as a run writes it (summary, series and report), in worker processes one per core (each run's
+    report figures take seconds)."""
+    folders = [tmp_path / f"s{scale}_{seed}" for seed in range(n_runs)]
+    with ProcessPoolExecutor(min(n_runs, cores()), mp_context=multiprocessing.get_context("fork")) as workers:
+        return list(workers.map(_outcome, folders, [scale] * n_runs, range(n_runs), [seconds] * n_runs))
+
+
+@pytest.fixture(scope="module")
+def consistent_runs(tmp_path_factory) -> list[RunOutcome]:
+    """_outcomes(scale 1.0) with its defaults, read (never changed) by more than one test."""
+    return _outcomes(tmp_path_factory.mktemp("consistent"), 1.0)
+
+
+def test_ensemble_nees_inside_for_consistent_runs_and_outside_for_overconfident(consistent_runs, tmp_path):
+    good = aggregate("mc", ["att"], "synthetic", "serial", consistent_runs)
     nees = good.consistency["nees"]
     assert nees["samples"] == 3 * 400 and nees["mean_in_run_bounds"] == 1 and nees["mean_in_bounds"] == 1
     assert nees["runs"] == 3 and (nees["run_bound_low"], nees["run_bound_high"]) == pytest.approx(
@@ -228,9 +243,9 @@ def test_hil_montecarlo_broken_run_exits_3_and_bad_args_2(tmp_path):
 
 
 @pytest.mark.parametrize("scale, reading", [(1.0, "inside"), (3.0, "OUTSIDE")])
-def test_the_ensemble_report_leads_with_its_verdict_and_the_interval_it_judges_by(tmp_path, scale, reading):
+def test_the_ensemble_report_leads_with_its_verdict_and_the_interval_it_judges_by(request, tmp_path, scale, reading):
     from harness.ensemble_report import write_ensemble
-    outcomes = _outcomes(tmp_path, scale)
+    outcomes = request.getfixturevalue("consistent_runs") if scale == 1.0 else _outcomes(tmp_path, scale)
     ensemble = aggregate("mc", ["att"], "synthetic", "serial", outcomes)
     html = write_ensemble(ensemble, outcomes, tmp_path)["report"].read_text()
     nees = ensemble.consistency["nees"]

@@ -257,23 +257,35 @@ def test_repeated_signals_still_give_the_reports(tmp_path):
     assert all((tmp_path / name).exists() for name in ("summary.json", "junit.xml", "report.html"))
 
 
-def _check_can_run(done: subprocess.CompletedProcess, out: Path, fd: bool) -> None:
+def _check_can_run(done: subprocess.CompletedProcess, out: Path, fd: bool, seconds: int = 10) -> None:
     assert done.returncode in (0, 1), done.stdout + done.stderr
     data = load(out / "run.mcap")
     up, down = data.frames("up"), data.frames("down")
     assert set(up.can_id.tolist()) <= {cls.CAN_ID for cls in UPLINK}
     lengths = np.array([len(d) for d in up.data + down.data])
     assert np.all(lengths == 8) if not fd else (np.all(lengths <= 64) and np.any(lengths > 8))
-    seconds = data.messages(FswSecond)
-    assert len(seconds) == 10 and seconds[-1].frames_lost == 0 and seconds[-1].frames_corrupted == 0
-    assert len(data.batch.samples) == 10 * 100
+    fsw_seconds = data.messages(FswSecond)
+    assert len(fsw_seconds) == seconds and fsw_seconds[-1].frames_lost == 0 and fsw_seconds[-1].frames_corrupted == 0
+    assert len(data.batch.samples) == seconds * 100
+
+
+@pytest.fixture(scope="module")
+def canfd_run(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
+    """The profile's 12 s, seed 11, build49 over CAN FD (udp_multicast), read by two tests."""
+    if not netns.unshare_available():
+        pytest.skip("unshare -rn not permitted here")
+    tmp = tmp_path_factory.mktemp("canfd")
+    return _cli(tmp, "--link", "can", "--fsw", "build49", "--seed", "11"), tmp / "out"
 
 
 @needs_unshare
 @pytest.mark.parametrize("fd", [True, False], ids=["canfd", "classic"])
-def test_can_over_udp_multicast_in_private_namespace(tmp_path, fd):
-    args = ["--link", "can", "--duration", "10"] + ([] if fd else ["--classic-can"])
-    _check_can_run(_cli(tmp_path, *args), tmp_path / "out", fd)
+def test_can_over_udp_multicast_in_private_namespace(request, tmp_path, fd):
+    if fd:                                  # the 12 s CAN FD run the serial-vs-CAN test reads too
+        done, out = request.getfixturevalue("canfd_run")
+        _check_can_run(done, out, True, seconds=12)
+    else:
+        _check_can_run(_cli(tmp_path, "--link", "can", "--duration", "10", "--classic-can"), tmp_path / "out", False)
 
 
 def _has_vcan() -> bool:
@@ -321,13 +333,13 @@ def test_serial_url_over_a_socket_pair(tmp_path):
 
 
 @needs_unshare
-def test_serial_and_can_give_identical_fsw_outputs(tmp_path, serial_runs):
+def test_serial_and_can_give_identical_fsw_outputs(canfd_run, serial_runs):
     """The FSW sees the same messages in the same order on every link (pipelined or not): its
     outputs, samples and attitude included, are identical."""
     _, serial = serial_runs[0]
-    done = _cli(tmp_path, "--link", "can", "--fsw", "build49", "--seed", "11")
+    done, out = canfd_run
     assert done.returncode in (0, 1), done.stdout + done.stderr
-    can = load(tmp_path / "out" / "run.mcap")
+    can = load(out / "run.mcap")
     assert can.batch.samples.tobytes() == serial.batch.samples.tobytes()
     for cls in (FswSecond, FswAttitude, FswAttitudeCov):
         assert [m.encode() for m in can.messages(cls)] == [m.encode() for m in serial.messages(cls)], cls.NAME

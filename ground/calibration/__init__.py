@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ground.calibration.filter import AlignmentFilter, FilterResult, FilterSettings
-from ground.calibration.model import PRIOR_SIGMA, param_info
+from ground.calibration.model import param_info
 from ground.telemetry import read_calibration_data
 
 # A parameter whose posterior sigma is above this fraction of its prior's was not observed by the
@@ -39,16 +39,22 @@ class Calibration:
     imu_pull_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)
 
     @property
+    def estimated(self) -> np.ndarray:
+        """False for a parameter held at its prior by choice (the offset with --no-offset)."""
+        return self.prior_sigma > 1e-6
+
+    @property
     def observed(self) -> np.ndarray:
-        return self.sigma < UNOBSERVED_FRACTION * self.prior_sigma
+        return self.estimated & (self.sigma < UNOBSERVED_FRACTION * self.prior_sigma)
 
     def value(self, name: str) -> float:
         return float(self.estimate[self.names.index(name)])
 
     def z_scores(self) -> np.ndarray:
+        """(estimate - truth) / sigma of the estimated parameters."""
         if self.truth is None:
             raise ValueError("no truth read for this calibration")
-        return (self.estimate - self.truth) / self.sigma
+        return ((self.estimate - self.truth) / self.sigma)[self.estimated]
 
 
 def calibrate(path: str | Path, tag_source: str = "imu", settings: FilterSettings = FilterSettings()) -> Calibration:
@@ -58,7 +64,7 @@ def calibrate(path: str | Path, tag_source: str = "imu", settings: FilterSetting
     scale = np.array([i.scale for i in info])
     cov = result.cov / np.outer(scale, scale)
     return Calibration(Path(path), tag_source, [i.name for i in info], [i.unit for i in info], result.p / scale,
-                       np.sqrt(np.diag(cov)), PRIOR_SIGMA.copy(), cov,
+                       np.sqrt(np.diag(cov)), np.sqrt(np.diag(result.prior_cov)) / scale, cov,
                        {k: v.tolist() for k, v in result.residual_rms_arcsec.items()}, result.measurements,
                        result.iterations, data.duration_s, profile_text=data.profile_text,
                        imu_tag=data.imu_tag, imu_pull_seq=data.imu_pull_seq)

@@ -20,7 +20,8 @@ def write_json(cal: Calibration, path: Path) -> None:
     rows = []
     for k, name in enumerate(cal.names):
         row = {"name": name, "unit": cal.units[k], "estimate": float(cal.estimate[k]), "sigma": float(cal.sigma[k]),
-               "prior_sigma": float(cal.prior_sigma[k]), "observed": bool(cal.observed[k])}
+               "prior_sigma": float(cal.prior_sigma[k]), "estimated": bool(cal.estimated[k]),
+               "observed": bool(cal.observed[k])}
         if cal.truth is not None:
             row["truth"] = float(cal.truth[k])
         rows.append(row)
@@ -58,7 +59,8 @@ def write_report(cal: Calibration, path: Path, compare: list[Calibration] = ()) 
     for k, name in enumerate(cal.names):
         cells = [name, cal.units[k], f"{cal.estimate[k]:.4g}", f"{cal.sigma[k]:.3g}", f"{cal.prior_sigma[k]:.3g}"]
         if cal.truth is not None:
-            cells += [f"{cal.truth[k]:.4g}", f"{cal.z_scores()[k]:+.2f}"]
+            z = (cal.estimate[k] - cal.truth[k]) / cal.sigma[k]
+            cells += [f"{cal.truth[k]:.4g}", f"{z:+.2f}" if cal.estimated[k] else "not estimated"]
         cells += [f"{c.sigma[k]:.3g}" + ("" if c.observed[k] else " (not observed)") for c in compare]
         style = "" if cal.observed[k] else ' class="unobserved"'
         body.append(f"<tr{style}>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")

@@ -1,6 +1,6 @@
 PY ?= python3
 
-.PHONY: install test bench bench-80h bench-80h-closed fuzz dbc clean
+.PHONY: install test bench bench-80h bench-80h-closed bench-calibration fuzz dbc clean
 
 install:
 	$(PY) -m pip install -e '.[test]'
@@ -27,6 +27,12 @@ bench-80h:
 # off, 4 h more), keeping the recordings and reports (Figs 2, 3, 12, 13) in out/80h-closed.
 bench-80h-closed:
 	$(PY) bench/bench_80h.py --profile profiles/ea_80h_closed_loop.toml --fsw build49 build47 --out out/80h-closed
+
+# The ground calibration over 20 seeds of the Table 5 maneuver (profiles/calibration_2005.toml, build49):
+# per parameter the seeds within 3 sigma of truth, and the ensemble NEES against its 95 % interval,
+# with the ground's own IMU tags and with build49's (~2-4 min per seed).
+bench-calibration:
+	$(PY) bench/calibration_seeds.py --seeds 20 --tags imu fsw
 
 # Fuzz every decoder (serial stream, CAN FD, classic-CAN reassembly, Message.decode) with 10^6 cases
 # each: crashes, misdecodes (messages delivered that were never sent) and peak memory per decoder;

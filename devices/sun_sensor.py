@@ -20,9 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from icd.geometry import SUN_SENSOR_ALIGNMENT
+
 from devices.normals import Normals
 
-SUNSHADE_MOUNT = tuple(Rotation.from_euler("x", 90.0, degrees=True).as_quat())   # +Z_S -> -Y_B
+SUNSHADE_MOUNT = tuple(SUN_SENSOR_ALIGNMENT.as_quat())   # +Z_S -> -Y_B (icd.geometry)
 
 
 @dataclass(frozen=True)

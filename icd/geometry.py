@@ -41,3 +41,6 @@ TRACKER_ALIGNMENTS = {
     "ast1": Rotation.identity(),
     "ast2": Rotation.from_euler("y", 90.0, degrees=True),
 }
+
+# The digital Sun sensor head (frame S, boresight +Z_S) on the sunshade: +Z_S along body -Y.
+SUN_SENSOR_ALIGNMENT = Rotation.from_euler("x", 90.0, degrees=True)    # R_BS

@@ -98,8 +98,8 @@ class _Reference:
 
 
 class AlignmentFilter:
-    def __init__(self, settings: FilterSettings = FilterSettings(), trace: bool = False) -> None:
-        self.s, self.trace = settings, trace
+    def __init__(self, settings: FilterSettings = FilterSettings()) -> None:
+        self.s = settings
         self.arw = np.radians(settings.arw_deg_rt_h) / 60.0          # rad / sqrt(s)
         self.brw = settings.brw_deg_h_rt_h * DEG_H / 60.0            # rad/s / sqrt(s)
         self.r_tracker = np.diag(np.array([settings.tracker_cross_arcsec] * 2 + [settings.tracker_about_arcsec]) ** 2)
@@ -121,9 +121,6 @@ class AlignmentFilter:
             dx, P, rms, counts = self._pass(epochs, ref, p_ref, prior)
             p_ref = p_ref + dx * self.unit[3:]
             moved = np.abs(dx) / np.sqrt(np.diag(P)[3:])
-            if self.trace:
-                print(f"iteration {iteration}: offset {p_ref[OFFSET]:.5f}, largest move {moved.max():.3g} sigma "
-                      f"({model.param_info()[int(moved.argmax())].name}), rms {rms}")
             if moved.max() < self.s.converged_sigma:
                 break
         unit = self.unit[3:]

@@ -74,36 +74,9 @@ def geometry(p: np.ndarray) -> Geometry:
     return Geometry(axes, pinv, parity, d_axes)
 
 
-def corrected(p: np.ndarray, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """c (4,) and dc/d(sf, asf, bias) (4, 3) per gyro, from sums (4, 4) = S+, S-, T+, T- per gyro."""
-    s_pos, s_neg, t_pos, t_neg = sums
-    up, down = 1.0 + p[SF] + p[ASF], 1.0 + p[SF] - p[ASF]
-    x_pos, x_neg = (s_pos - p[BIAS] * t_pos) / up, (s_neg - p[BIAS] * t_neg) / down
-    d_sf, d_asf = -x_pos / up - x_neg / down, -x_pos / up + x_neg / down
-    return x_pos + x_neg, np.column_stack([d_sf, d_asf, -t_pos / up - t_neg / down])
-
-
-def increment(p: np.ndarray, geo: Geometry, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """Body rotation phi (3,) over a block and d phi / d p (3, N_PARAMS); the parity n.c and its
-    derivative (N_PARAMS,)."""
-    c, dc = corrected(p, sums)
-    phi = geo.pinv @ c
-    d_phi, d_par = np.zeros((3, N_PARAMS)), np.zeros(N_PARAMS)
-    for k, block in enumerate((SF, ASF, BIAS)):
-        d_phi[:, block] = geo.pinv * dc[:, k]
-        d_par[block] = geo.parity * dc[:, k]
-    # d(A^+) = -A^+ dA A^+ for the 4x3 A of full column rank, plus a term along the parity that
-    # A^+ c removes (c lies in A's range up to noise); the parity's own change: d n.c = -n dA phi
-    for k, block in enumerate((DU, DV)):
-        proj = geo.d_axes[4 * k:4 * k + 4] @ phi               # (4,) da_i . phi
-        d_phi[:, block] = -geo.pinv * proj
-        d_par[block] = -geo.parity * proj
-    return phi, d_phi, float(geo.parity @ c), d_par
-
-
 def increment_many(p: np.ndarray, geo: Geometry, sums: np.ndarray):
-    """increment() of many blocks at once: sums (E, 4, 4) -> phi (E, 3), d phi (E, 3, N_PARAMS),
-    parity (E,), d parity (E, N_PARAMS)."""
+    """Many blocks at once, sums (E, 4, 4) = S+, S-, T+, T- per gyro: the body rotation phi (E, 3)
+    and d phi / d p (E, 3, N_PARAMS), the parity n.c (E,) and its derivative (E, N_PARAMS)."""
     s_pos, s_neg, t_pos, t_neg = (sums[:, k] for k in range(4))          # (E, 4) each
     up, down = 1.0 + p[SF] + p[ASF], 1.0 + p[SF] - p[ASF]
     x_pos, x_neg = (s_pos - p[BIAS] * t_pos) / up, (s_neg - p[BIAS] * t_neg) / down
@@ -114,6 +87,8 @@ def increment_many(p: np.ndarray, geo: Geometry, sums: np.ndarray):
     for block, d in dc:
         d_phi[:, :, block] = geo.pinv[None] * d[:, None, :]
         d_par[:, block] = geo.parity * d
+    # d(A^+) = -A^+ dA A^+ for the 4x3 A of full column rank, plus a term along the parity that
+    # A^+ c removes (c lies in A's range up to noise); the parity's own change: d n.c = -n dA phi
     for k, block in enumerate((DU, DV)):
         proj = phi @ geo.d_axes[4 * k:4 * k + 4].T                      # (E, 4): da_i . phi
         d_phi[:, :, block] = -geo.pinv[None] * proj[:, None, :]

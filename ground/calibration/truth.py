@@ -14,7 +14,7 @@ import numpy as np
 from icd.geometry import TRACKER_ALIGNMENTS
 from scipy.spatial.transform import Rotation
 
-from ground.calibration.model import ARCSEC, U_AXES, V_AXES
+from ground.calibration.model import ARCSEC, DU, DV, N_PARAMS, U_AXES, V_AXES, gyro_axes
 from harness.profile import parse_profile
 from harness.recording.reader import RunReader
 
@@ -26,7 +26,9 @@ def read_truth(path: str | Path, profile_text: str, pull_seq: np.ndarray, tags: 
     g, trk = profile.gyros, profile.trackers
     bias_end, tag_error = _bias_and_tag_error(path, dict(zip(pull_seq.tolist(), tags.tolist())))
     ast1 = Rotation.from_rotvec(np.asarray(trk.ast1.misalignment_arcsec) * ARCSEC)   # AST1 axes = body axes
-    axes = _misaligned(np.asarray(g.misalignment_arcsec, float)) @ ast1.as_matrix()   # rows: a' = R1^T a
+    p = np.zeros(N_PARAMS)
+    p[DU], p[DV] = (np.asarray(g.misalignment_arcsec, float) * ARCSEC).T
+    axes = gyro_axes(p) @ ast1.as_matrix()                            # rows: a' = R1^T a
     du, dv = np.sum(axes * U_AXES, axis=1) / ARCSEC, np.sum(axes * V_AXES, axis=1) / ARCSEC
     nominal2 = TRACKER_ALIGNMENTS["ast2"]
     ast2 = (nominal2.inv() * ast1.inv() * nominal2
@@ -34,13 +36,6 @@ def read_truth(path: str | Path, profile_text: str, pull_seq: np.ndarray, tags: 
     latency = trk.ast1.latency_s if trk.ast1.enabled else trk.ast2.latency_s
     return np.concatenate([du, dv, g.scale_factor_ppm, g.asym_scale_factor_ppm, bias_end, ast2,
                            [latency - tag_error]])
-
-
-def _misaligned(misalignment_arcsec: np.ndarray) -> np.ndarray:
-    from icd.geometry import GYRO_AXES
-    duv = misalignment_arcsec.reshape(4, 2) * ARCSEC
-    tilted = GYRO_AXES + duv[:, :1] * U_AXES + duv[:, 1:] * V_AXES
-    return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
 
 
 def _bias_and_tag_error(path, tags: dict[int, float]) -> tuple[np.ndarray, float]:

@@ -3,7 +3,9 @@
 `disperse(profile, seed)` adds Gaussian draws (the profile's [dispersions] 1-sigma values) to the
 nominal device errors. All 30 standard normals are drawn in one fixed layout from a stream of
 their own (SeedSequence(seed, spawn_key=(DISPERSION_KEY,))), so a seed always gives the same
-devices, and the scenario's own noise streams (SeedSequence(seed).spawn) are untouched.
+devices, and the scenario's own noise streams (SeedSequence(seed).spawn) are untouched. The
+uniform timing draws (*_uniform: clock rate, put jitter, first-pull delay, clock phase) come from
+a second stream of their own, so adding them changed no Gaussian draw.
 """
 from __future__ import annotations
 
@@ -21,6 +23,34 @@ ARCSEC = np.pi / 648_000.0
 _LAYOUT = (("gyro_bias_deg_h", 4), ("gyro_scale_factor_ppm", 4), ("gyro_asym_scale_factor_ppm", 4),
            ("gyro_misalignment_arcsec", 8), ("ast1_misalignment_arcsec", 3), ("ast2_misalignment_arcsec", 3),
            ("imu_clock_rate_error_ppm", 1), ("initial_attitude_deg", 3))
+
+
+UNIFORM_LAYOUT = ("rate_sign", "imu_clock_rate_error_abs_ppm_uniform", "put_jitter_s_uniform",
+                  "first_pull_delay_s_uniform", "initial_phase_s_uniform")
+
+
+def uniform_draws(seed: int) -> dict[str, float]:
+    """The seed's U(0, 1) draws for the timing ranges, by name (fixed layout)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(DISPERSION_KEY, 1)))
+    return dict(zip(UNIFORM_LAYOUT, rng.random(len(UNIFORM_LAYOUT)).tolist()))
+
+
+def _timing(profile: Profile, seed: int) -> tuple[dict, dict, dict[str, list[float]]]:
+    """(imu_clock updates, bus updates, drawn values) of the *_uniform ranges given."""
+    d, u = profile.dispersions, uniform_draws(seed)
+    pick = lambda name: (lambda lo, hi: lo + u[name] * (hi - lo))(*getattr(d, name))
+    clock, bus = {}, {}
+    if d.imu_clock_rate_error_abs_ppm_uniform is not None:
+        sign = 1.0 if u["rate_sign"] >= 0.5 else -1.0
+        clock["rate_error_ppm"] = sign * pick("imu_clock_rate_error_abs_ppm_uniform")
+    if d.put_jitter_s_uniform is not None:
+        clock["put_jitter_s"] = pick("put_jitter_s_uniform")
+    if d.initial_phase_s_uniform is not None:
+        clock["initial_phase_s"] = pick("initial_phase_s_uniform")
+    if d.first_pull_delay_s_uniform is not None:
+        bus["first_pull_delay_s"] = pick("first_pull_delay_s_uniform")
+    drawn = {f"imu_clock.{k}": [v] for k, v in clock.items()} | {f"bus.{k}": [v] for k, v in bus.items()}
+    return clock, bus, drawn
 
 
 def standard_draws(seed: int) -> dict[str, np.ndarray]:
@@ -62,14 +92,17 @@ def disperse(profile: Profile, seed: int) -> tuple[Profile, dict[str, list[float
         name: getattr(t, name).model_copy(update={"misalignment_arcsec": _tuple(
             np.add(getattr(t, name).misalignment_arcsec, offsets[f"{name}_misalignment_arcsec"]))})
         for name in ("ast1", "ast2")})
+    clock_timing, bus_timing, drawn = _timing(profile, seed)
     clock = profile.imu_clock.model_copy(update={
-        "rate_error_ppm": profile.imu_clock.rate_error_ppm + float(offsets["imu_clock_rate_error_ppm"][0])})
+        "rate_error_ppm": clock_timing.pop("rate_error_ppm", profile.imu_clock.rate_error_ppm)
+        + float(offsets["imu_clock_rate_error_ppm"][0]), **clock_timing})
+    bus = profile.bus.model_copy(update=bus_timing)
     q0 = Rotation.from_quat(profile.motion.initial_attitude) * Rotation.from_rotvec(
         np.radians(offsets["initial_attitude_deg"]))
     motion = profile.motion.model_copy(update={"initial_attitude": _tuple(q0.as_quat())})
     dispersed = profile.model_copy(update={"gyros": gyros, "trackers": trackers, "imu_clock": clock,
-                                           "motion": motion})
-    return dispersed, {k: v.tolist() for k, v in offsets.items()}
+                                           "bus": bus, "motion": motion})
+    return dispersed, {k: v.tolist() for k, v in offsets.items()} | drawn
 
 
 def body_bias_deg_h(gyro_bias_deg_h: np.ndarray, true_axes: np.ndarray, use: np.ndarray,

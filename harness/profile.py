@@ -8,8 +8,10 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from devices.motion import ramp_pieces
 from harness.metrics import METRICS
 from icd import flight_params
 from icd.errors import HilError
@@ -73,9 +75,25 @@ class Segment(_Section):
     rate_deg_s: Vec3
 
 
+class StructuralModeSection(_Section):
+    """A lightly damped structural mode rung by the turns' rate steps (devices.structural_mode)."""
+    frequency_hz: float = Field(gt=0, lt=5.0)      # below the 10 Hz trackers' Nyquist frequency
+    damping_ratio: float = Field(gt=0, lt=1)
+    gain: Vec3     # per body axis: at a rate step d_omega the mode's rate jumps by -gain d_omega
+
+
 class MotionSection(_Section):
     initial_attitude: Vec4 = (0.0, 0.0, 0.0, 1.0)
     segments: tuple[Segment, ...] = (Segment(duration_s=1e9, rate_deg_s=(0.0, 360.0 / 12_600.0, 0.0)),)
+    structural_mode: StructuralModeSection | None = None
+    max_accel_deg_s2: float | None = Field(default=None, gt=0)   # None: rates step; else linear ramps
+
+    @model_validator(mode="after")
+    def _ramps_fit(self):
+        if self.max_accel_deg_s2 is not None:         # the ramps' own rules (devices.motion)
+            ramp_pieces(0.0, np.array([s.duration_s for s in self.segments]),
+                        np.radians([s.rate_deg_s for s in self.segments]), math.radians(self.max_accel_deg_s2))
+        return self
 
     @model_validator(mode="after")
     def _unit_quaternion(self):
@@ -156,8 +174,8 @@ class FaultsSection(_Section):
 
 
 class DispersionsSection(_Section):
-    """1-sigma dispersions (Gaussian, zero mean) added per seed to the nominal device errors above,
-    for Monte Carlo: each seed draws its own devices (harness.dispersions). Per gyro / per term."""
+    """Per-seed draws for Monte Carlo (harness.dispersions): 1-sigma Gaussian offsets added to the
+    nominal device errors above (per gyro / per term), and uniform timing ranges (*_uniform)."""
     gyro_bias_deg_h: float = Field(default=0.0, ge=0)
     gyro_scale_factor_ppm: float = Field(default=0.0, ge=0)
     gyro_asym_scale_factor_ppm: float = Field(default=0.0, ge=0)
@@ -165,6 +183,22 @@ class DispersionsSection(_Section):
     tracker_misalignment_arcsec: float = Field(default=0.0, ge=0)   # each axis of each tracker
     imu_clock_rate_error_ppm: float = Field(default=0.0, ge=0)
     initial_attitude_deg: float = Field(default=0.0, ge=0)          # each axis, about the nominal
+    # Clock and bus timing, drawn uniformly in [low, high] and replacing the nominal value (the
+    # corrector must hold over the whole range, not about a nominal point):
+    imu_clock_rate_error_abs_ppm_uniform: tuple[float, float] | None = None   # magnitude; the sign is drawn too
+    put_jitter_s_uniform: tuple[float, float] | None = None         # imu_clock.put_jitter_s
+    first_pull_delay_s_uniform: tuple[float, float] | None = None   # bus.first_pull_delay_s
+    initial_phase_s_uniform: tuple[float, float] | None = None      # imu_clock.initial_phase_s
+
+    @model_validator(mode="after")
+    def _ranges_inside_their_fields(self):
+        ceilings = {"imu_clock_rate_error_abs_ppm_uniform": 1000.0, "put_jitter_s_uniform": 0.009,
+                    "first_pull_delay_s_uniform": 0.005, "initial_phase_s_uniform": 0.01}
+        for name, ceiling in ceilings.items():    # a draw lies in [low, high): below an exclusive ceiling
+            r = getattr(self, name)
+            if r is not None and not (0.0 <= r[0] <= r[1] <= ceiling and r[0] < ceiling):
+                raise ValueError(f"'{name}' must be [low, high] with 0 <= low <= high <= {ceiling:g}")
+        return self
 
 
 EA_SPIN_DEG_S = 360.0 / 12_600.0          # one revolution per 3.5 h
@@ -243,6 +277,13 @@ class Profile(_Section):
     def _commands_need_the_loop(self):
         if self.commands and self.closed_loop is None:
             raise ValueError("commands: ground commands need a [closed_loop] section (an open-loop FSW gets none)")
+        return self
+
+    @model_validator(mode="after")
+    def _mode_needs_scripted_motion(self):
+        if self.motion.structural_mode is not None and self.closed_loop is not None:
+            raise ValueError("motion.structural_mode: rung by scripted rate steps; the closed loop's dynamics "
+                             "(dynamics/) have no flexible mode")
         return self
 
     @model_validator(mode="after")

@@ -32,6 +32,7 @@ class Synthetic:
     skip: set[int] = field(default_factory=set)      # pull positions that miss one message
     missing: set[int] = field(default_factory=set)   # pulls the FSW sent no sample for
     tag_offset: dict[int, float] = field(default_factory=dict)     # s added to the FSW's tag
+    untrusted: set[int] = field(default_factory=set)  # pull positions whose tag the FSW flags not valid
     rate_offset: dict[int, float] = field(default_factory=dict)    # rad/s added to the FSW's y rate
     messages: dict[int, int] = field(default_factory=dict)         # second -> messages_in_second
     faults: list[str] = field(default_factory=list)                # injected fault per extra frame
@@ -83,7 +84,8 @@ def fsw_samples(s: Synthetic, pos, idx):
         if p in s.missing:
             continue
         # stale samples keep the repeated message's tag, flagged valid: truth must exclude them
-        flags = (SAMPLE_NEW if new else SAMPLE_STALE) | SAMPLE_TAG_VALID | (SAMPLE_SKIPPED if p in s.skip else 0)
+        flags = (SAMPLE_NEW if new else SAMPLE_STALE) | (SAMPLE_SKIPPED if p in s.skip else 0)
+        flags |= 0 if p in s.untrusted else SAMPLE_TAG_VALID
         tag = float(sample_met(idx[p])) + s.tag_offset.get(p, 0.0)
         rate = (0.0, 0.0, 0.0)
         if new and prev_new is not None:

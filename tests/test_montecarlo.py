@@ -19,7 +19,7 @@ from harness.cli import main
 from harness.analysis import analyse_recording
 from harness.dispersions import body_bias_deg_h, disperse, relative_misalignment_arcsec, true_gyro_axes
 from harness.ensemble import RunOutcome, aggregate
-from harness.profile import parse_profile
+from harness.profile import ProfileError, parse_profile
 from harness.scenario import Scenario
 from harness.scoring.consistency import autocorrelation_time, chi2_mean_interval
 from run_pool import cores
@@ -39,6 +39,28 @@ def test_draws_are_deterministic_per_seed_and_have_the_stated_sigma():
     assert np.allclose(np.array(a[0].gyros.bias_deg_h) - p.gyros.bias_deg_h, a[1]["gyro_bias_deg_h"])
     assert a[1]["gyro_scale_factor_ppm"] == [0.0] * 4          # no dispersion stated: none drawn
     assert disperse(parse_profile(BASE), 7) == (parse_profile(BASE), {})
+
+
+TIMING = ("[dispersions]\nimu_clock_rate_error_abs_ppm_uniform = [10.0, 80.0]\nput_jitter_s_uniform = [0.0, 3.0e-4]\n"
+          "first_pull_delay_s_uniform = [0.0, 0.002]\ninitial_phase_s_uniform = [0.0, 0.01]\n")
+
+
+def test_timing_ranges_are_drawn_uniformly_and_leave_the_gaussian_draws_alone():
+    gauss, timed = parse_profile(DISPERSED), parse_profile(DISPERSED + TIMING.replace("[dispersions]\n", ""))
+    seeds = range(2000)
+    profiles = [disperse(timed, s)[0] for s in seeds]
+    rate = np.array([q.imu_clock.rate_error_ppm for q in profiles])
+    for values, lo, hi in ((np.abs(rate), 10.0, 80.0), ([q.imu_clock.put_jitter_s for q in profiles], 0.0, 3e-4),
+                           ([q.bus.first_pull_delay_s for q in profiles], 0.0, 0.002),
+                           ([q.imu_clock.initial_phase_s for q in profiles], 0.0, 0.01)):
+        v = (np.asarray(values) - lo) / (hi - lo)                 # U(0, 1) if drawn as stated
+        assert v.min() >= 0 and v.max() <= 1
+        assert np.histogram(v, bins=10, range=(0, 1))[0].min() > 150     # 200 expected per bin
+    assert 0.45 < np.mean(rate > 0) < 0.55                               # both signs
+    assert all(disperse(timed, s)[0].gyros == disperse(gauss, s)[0].gyros for s in range(5))
+    assert disperse(timed, 3)[0] == disperse(timed, 3)[0]
+    with pytest.raises(ProfileError, match="first_pull_delay_s_uniform"):
+        parse_profile(BASE + "[dispersions]\nfirst_pull_delay_s_uniform = [0.0, 0.006]\n")
 
 
 def test_scenario_uses_the_seeds_devices():

@@ -35,6 +35,17 @@ def test_time_tag_error_rms_and_max_closed_form(tmp_path):
     assert m["time_tag_error_rms_ms"] == pytest.approx(math.sqrt(((n - 1) * 0.3 ** 2 + 1.3 ** 2) / n), abs=1e-6)
 
 
+def test_tags_flagged_not_valid_are_left_out_and_counted_in_the_valid_fraction(tmp_path):
+    s = Synthetic(stale={700})
+    s.untrusted = set(range(200, 500))                    # the FSW's first 3 scored seconds
+    s.tag_offset = {p: 2e-3 for p in s.untrusted} | {900: 4e-4}
+    m = _run(tmp_path, s).metrics
+    new = _scored(s)
+    assert m["time_tag_samples"] == len(new) - 300
+    assert m["time_tag_valid_fraction"] == pytest.approx((len(new) - 300) / len(new), abs=1e-12)
+    assert m["time_tag_error_max_ms"] == pytest.approx(0.4, abs=1e-6)   # the untrusted 2 ms never scored
+
+
 def test_rate_error_one_spike_gives_max_rms_and_one_spike(tmp_path):
     spike = math.radians(0.03)
     s = Synthetic(stale={600}, skip={599}, rate_offset={1500: spike})

@@ -1,7 +1,8 @@
 """Joins of the FSW's outputs with the emulator's truth, a batch of major frames at a time.
 
 Time-tag error: FswSample.time_tag - true sampling MET of the message read at that pull, for
-pulls that truly delivered a new message (truth: not stale) and whose sample has TAG_VALID.
+pulls that truly delivered a new message (truth: not stale) and whose sample has TAG_VALID
+(an FSW clears it on tags it does not trust; the share it kept is scored beside the error).
 Rate error: FswSample.rate - true mean body rate between the message read at this pull and the
 message read at the FSW's previous new-message pull (its previous sample flagged SAMPLE_NEW),
 i.e. (body_angle_k - body_angle_prev) / (sample_met_k - sample_met_prev), for truly new pulls
@@ -28,6 +29,7 @@ MINOR_FRAME_MS = 10.0
 class FrameJoin:
     """The joins of one batch, in pull order."""
     tag_met: np.ndarray        # pull MET of each scored time tag
+    new_met: np.ndarray        # pull MET of every sample of a truly new message, tag valid or not
     tag_error: np.ndarray      # s
     rate_met: np.ndarray
     rate_error: np.ndarray     # (n, 3) deg/s
@@ -77,7 +79,8 @@ class TruthJoiner:
         truly_new = ~known.pull_stale[row]
         pos = _lookup(known.msg_index, known.pull_index[row])
         flags = s["flags"].astype(np.int64)
-        tag = truly_new & ((flags & SAMPLE_TAG_VALID) != 0) & (pos >= 0)
+        known_new = truly_new & (pos >= 0)
+        tag = known_new & ((flags & SAMPLE_TAG_VALID) != 0)
         tag_error = s["time_tag"][tag] - known.msg_met[pos[tag]]
         rate_met, rate_error = self._rates(s["rate"].astype(float), flags, truly_new, pos, met, known)
         unanswered = self._pending[1][~np.isin(self._pending[0], seq)]
@@ -87,7 +90,7 @@ class TruthJoiner:
         index = cur.pull_index
         prev = np.concatenate([[index[0] if self._last_index is None else self._last_index], index[:-1]])
         self._last_index, self._prev = int(index[-1]), cur
-        return FrameJoin(met[tag], tag_error, rate_met, rate_error, cur.pull_met, MINOR_FRAME_MS * (index - prev),
+        return FrameJoin(met[tag], met[known_new], tag_error, rate_met, rate_error, cur.pull_met, MINOR_FRAME_MS * (index - prev),
                          cur.pull_stale | (b.pull_skipped > 0), unanswered)
 
     def finish(self) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Timing metrics from the per-frame joins (harness.scoring.joins), after the warm-up:
 
-  time_tag_error_rms_ms, time_tag_error_max_ms (max |error|), time_tag_samples;
+  time_tag_error_rms_ms, time_tag_error_max_ms (max |error|), time_tag_samples,
+  time_tag_valid_fraction (tags flagged valid / samples of new messages: a flag cannot hide errors);
   rate_error_rms_deg_s (RMS of the error-vector norm), rate_error_max_deg_s (max norm),
   rate_samples, rate_noise_floor_deg_s (median norm, at least one gyro count per 10 ms),
   rate_spikes (norms above 5x the floor).
@@ -31,12 +32,14 @@ class TimingScore:
     def __init__(self, t0: float) -> None:
         self.t0 = t0
         self.tags = Moments()
+        self.new_samples = 0
         self.rates = Moments()
         self.norms = LogHistogram()
         self.quantum_spikes = 0          # norms above SPIKE_FACTOR x RATE_QUANTUM_DEG_S
 
     def add(self, j: FrameJoin) -> None:
         self.tags.add(j.tag_error[j.tag_met >= self.t0])
+        self.new_samples += int(np.count_nonzero(j.new_met >= self.t0))
         norm = np.linalg.norm(j.rate_error[j.rate_met >= self.t0], axis=1)
         self.rates.add(norm)
         self.norms.add(norm)
@@ -53,6 +56,7 @@ class TimingScore:
             "time_tag_samples": self.tags.n,
             "time_tag_error_rms_ms": float(self.tags.rms()[0]) * 1e3 if has_tags else None,
             "time_tag_error_max_ms": float(self.tags.max()[0]) * 1e3 if has_tags else None,
+            "time_tag_valid_fraction": self.tags.n / self.new_samples if self.new_samples else None,
             "rate_samples": self.rates.n,
             "rate_error_rms_deg_s": float(self.rates.rms()[0]) if has_rates else None,
             "rate_error_max_deg_s": float(self.rates.max()[0]) if has_rates else None,

@@ -104,9 +104,11 @@ class AlignmentFilter:
         self.brw = settings.brw_deg_h_rt_h * DEG_H / 60.0            # rad/s / sqrt(s)
         self.r_tracker = np.diag(np.array([settings.tracker_cross_arcsec] * 2 + [settings.tracker_about_arcsec]) ** 2)
         self._pinv = np.linalg.pinv(model.gyro_axes(np.zeros(N_PARAMS)))   # the noise's path to the body
-        # the covariance is kept in arcsec, ppm, deg/h and s: in radians its terms span 1e-16 to 1e-1,
-        # beyond what the Kalman gain's arithmetic keeps in double precision
-        self.unit = np.concatenate([[ARCSEC] * 3, [i.scale for i in model.param_info()]])
+        # the state is kept in arcsec (attitude) and in units of each parameter's prior sigma: in
+        # radians and seconds the covariance's terms span 1e-16 to 1e-1, and even in arcsec, ppm,
+        # deg/h and s its condition (1e15 once the offset is known to 40 us) let the Kalman updates
+        # lose positive definiteness on smooth (acceleration-limited) turns
+        self.unit = np.concatenate([[ARCSEC] * 3, [i.scale for i in model.param_info()] * model.PRIOR_SIGMA])
 
     def run(self, data: CalibrationData) -> FilterResult:
         epochs = _epochs(data)
@@ -114,7 +116,7 @@ class AlignmentFilter:
         sigma0 = model.PRIOR_SIGMA.copy()
         if not self.s.estimate_offset:
             sigma0[OFFSET] = 1e-9
-        prior = np.diag(sigma0 ** 2)
+        prior = np.diag((sigma0 / model.PRIOR_SIGMA) ** 2)
         p_ref = np.zeros(N_PARAMS)
         for iteration in range(1, self.s.max_iterations + 1):
             ref = self._reference(epochs, cum, p_ref)
@@ -165,7 +167,7 @@ class AlignmentFilter:
                 x, P = _propagate(x, P, turns[e].T, G_all[e])
                 P[TH, TH] += Q_att * ref.dt[e]
                 P[3 + BIAS.start:3 + BIAS.stop, 3 + BIAS.start:3 + BIAS.stop] += np.eye(4) * (
-                    self.brw ** 2 * ref.dt[e] / DEG_H ** 2)
+                    self.brw ** 2 * ref.dt[e] / DEG_H ** 2 / model.PRIOR_SIGMA[BIAS] ** 2)
             innovation = ref.y[e] - ref.H[e] @ x
             x, P = _update(x, P, ref.H[e], innovation, np.kron(np.eye(len(rows)), self.r_tracker))
             if epochs.tag[e] >= settle:                  # the first minute holds the prior's large errors
@@ -197,9 +199,9 @@ class AlignmentFilter:
                 r = slice(3 * ki, 3 * ki + 3)
                 y[ei][r] = res[i]
                 H[ei][r, TH] = C_T
-                H[ei][r, 3 + OFFSET] = offset[i]
+                H[ei][r, 3 + OFFSET] = offset[i] * self.unit[3 + OFFSET]
                 if name == "ast2":
-                    H[ei][r, 3 + AST2.start:3 + AST2.stop] = np.eye(3)
+                    H[ei][r, 3 + AST2.start:3 + AST2.stop] = np.eye(3) * self.unit[3 + AST2.start:3 + AST2.stop] / ARCSEC
         return y, H
 
 
@@ -220,7 +222,10 @@ def _propagate(x, P, R, G):
 def _update(x, P, H, innovation, R):
     K = np.linalg.solve(H @ P @ H.T + R, H @ P).T
     I_KH = np.eye(len(x)) - K @ H
-    return x + K @ innovation, I_KH @ P @ I_KH.T + K @ R @ K.T
+    P = I_KH @ P @ I_KH.T + K @ R @ K.T
+    # kept exactly symmetric: the propagation reads only the upper cross block, and the rounding
+    # asymmetry of a sharp (parity) update, carried there, is enough to break positive definiteness
+    return x + K @ innovation, 0.5 * (P + P.T)
 
 
 def _integrate(q0: Rotation, phi: np.ndarray) -> Rotation:

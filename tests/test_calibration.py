@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from ground.calibration import calibrate, model
 from ground.calibration.filter import AlignmentFilter
+from ground.calibration.truth import read_truth
 from ground.telemetry import CalibrationData, TrackerData
 from harness.cli import main as hil
 from icd.geometry import GYRO_AXES, TRACKER_ALIGNMENTS, gyro_error_axes
@@ -184,3 +185,41 @@ def test_an_uncorrected_tracker_latency_corrupts_the_scale_factors():
     assert z_timed[:23].max() < 4.0
     # 0.1 s of latency at 0.29 deg/s is 104 arcsec at every start and stop of a turn
     assert z_untimed[model.SF].max() > 10.0 or z_untimed[model.DU].max() > 10.0
+
+
+RAMPED = "[motion]\nmax_accel_deg_s2 = 0.02\n"     # about four 0.075 N m wheels on MESSENGER's inertia
+MODE = "structural_mode = {frequency_hz = 0.5, damping_ratio = 0.002, gain = [1.0, 0.5, 0.5]}\n"
+
+
+@pytest.fixture(scope="module")
+def x_turns(tmp_path_factory) -> dict[str, Path]:
+    """The Table 5 X turns (first 320 s), acceleration-limited, without and with a structural mode."""
+    out = tmp_path_factory.mktemp("sync")
+    text = (ROOT / "profiles/calibration_2005.toml").read_text()
+    runs = {}
+    for name, motion in (("rigid", RAMPED), ("flexible", RAMPED + MODE)):
+        profile = out / f"{name}.toml"
+        profile.write_text(text.replace("[motion]\n", motion))
+        assert hil(["run", str(profile), "--fsw", "build49", "--duration", "320", "--out", str(out / name),
+                    "--no-progress"]) in (0, 1)
+        runs[name] = out / name / "run.mcap"
+    return runs
+
+
+def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offset(x_turns, tmp_path):
+    import json
+    assert hil(["calibrate", str(x_turns["flexible"]), "--compare", str(x_turns["rigid"]), "--out", str(tmp_path)]) == 0
+    found = {}
+    for name, path in x_turns.items():
+        cal = calibrate(path)
+        cal.truth = read_truth(path, cal.profile_text, cal.imu_pull_seq, cal.imu_tag)
+        truth = cal.truth[cal.names.index("tracker_offset")]
+        found[name] = sync = cal.time_sync["ast1"]          # AST1 sees the X turns across its boresight
+        assert abs(sync.offset_s - truth) < 3 * sync.sigma_s, (name, sync, truth)
+    # smooth ramps leave the offset barely visible (measured sigma 39 ms); the mode rings for
+    # minutes after each ramp and shows it (10 ms), as structural vibration did in flight (Fig 16)
+    assert found["rigid"].sigma_s > 2.5 * found["flexible"].sigma_s
+    assert found["flexible"].sigma_s < 0.02
+    written = json.loads((tmp_path / "calibration.json").read_text())["time_sync_rate_alignment"]["ast1"]
+    assert written["sigma_s"] == pytest.approx(found["flexible"].sigma_s)
+    assert "Tracker-to-IMU time offset" in (tmp_path / "report.html").read_text()

@@ -1,6 +1,7 @@
 """Ground calibration of the IMU and trackers from a recorded calibration maneuver:
 `calibrate(path)` reads the telemetry (ground.telemetry), runs the alignment filter
-(ground.calibration.filter) and returns each parameter's estimate and 1-sigma; `truth.read_truth`
+(ground.calibration.filter) and returns each parameter's estimate and 1-sigma, with each tracker's
+time offset found the paper's way too (ground.calibration.time_sync); `truth.read_truth`
 reads the emulator's values afterwards, for scoring only; `output` writes calibration.json,
 fsw_params.toml and report.html."""
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 
 from ground.calibration.filter import AlignmentFilter, FilterResult, FilterSettings
 from ground.calibration.model import param_info
+from ground.calibration.time_sync import TimeSync, rate_alignment
 from ground.telemetry import read_calibration_data
 
 # A parameter whose posterior sigma is above this fraction of its prior's was not observed by the
@@ -37,6 +39,7 @@ class Calibration:
     profile_text: str = field(default="", repr=False)
     imu_tag: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)       # the tags used
     imu_pull_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)
+    time_sync: dict[str, TimeSync | str] = field(default_factory=dict)   # per tracker: result or why none
 
     @property
     def estimated(self) -> np.ndarray:
@@ -67,4 +70,13 @@ def calibrate(path: str | Path, tag_source: str = "imu", settings: FilterSetting
                        np.sqrt(np.diag(cov)), np.sqrt(np.diag(result.prior_cov)) / scale, cov,
                        {k: v.tolist() for k, v in result.residual_rms_arcsec.items()}, result.measurements,
                        result.iterations, data.duration_s, profile_text=data.profile_text,
-                       imu_tag=data.imu_tag, imu_pull_seq=data.imu_pull_seq)
+                       imu_tag=data.imu_tag, imu_pull_seq=data.imu_pull_seq,
+                       time_sync={name: _time_sync(data, name, settings) for name in data.trackers})
+
+
+def _time_sync(data, tracker: str, settings: FilterSettings) -> TimeSync | str:
+    """The paper's rate alignment, beside the filter's offset; why not, where the data cannot give it."""
+    try:
+        return rate_alignment(data, tracker, settings.tracker_cross_arcsec, settings.tracker_about_arcsec)
+    except ValueError as err:
+        return str(err)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ground.calibration import Calibration
+from ground.calibration.time_sync import TimeSync
 from icd.geometry import GYRO_NAMES
 
 COMMON_ROTATION = ("the common rotation of all six sensors (4 gyros, 2 trackers) relative to the body: no maneuver "
@@ -27,7 +28,9 @@ def write_json(cal: Calibration, path: Path) -> None:
         rows.append(row)
     out = {"recording": str(cal.recording), "tag_source": cal.tag_source, "duration_s": cal.duration_s,
            "iterations": cal.iterations, "measurements": cal.measurements,
-           "residual_rms_arcsec": cal.residual_rms_arcsec, "unobservable": COMMON_ROTATION, "parameters": rows}
+           "residual_rms_arcsec": cal.residual_rms_arcsec, "unobservable": COMMON_ROTATION, "parameters": rows,
+           "time_sync_rate_alignment": {name: vars(s) if isinstance(s, TimeSync) else {"none": s}
+                                        for name, s in cal.time_sync.items()}}
     if cal.truth is not None:
         z = cal.z_scores()
         out["scoring"] = {"max_abs_z": float(np.max(np.abs(z))), "nees": float(np.sum(z ** 2)), "dof": len(z)}
@@ -80,4 +83,25 @@ def write_report(cal: Calibration, path: Path, compare: list[Calibration] = ()) 
                     "td,th{padding:2px 8px;text-align:right} .unobserved{color:#999}</style></head><body>"
                     "<h1>IMU and tracker calibration</h1>" + "".join(summary)
                     + "<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>" + "".join(body)
-                    + "</table></body></html>\n")
+                    + "</table>" + _time_sync_table(cal, compare) + "</body></html>\n")
+
+
+def _time_sync_table(cal: Calibration, compare: list[Calibration]) -> str:
+    """Each tracker's offset by rate alignment (the paper's Fig 16 method) beside the filter's, for
+    this recording and each compared one: the rate alignment needs angular acceleration."""
+    rows = []
+    for c in [cal, *compare]:
+        k = c.names.index("tracker_offset")
+        kf = f"{c.estimate[k] * 1e3:.2f} +/- {c.sigma[k] * 1e3:.3f}"
+        truth = "" if c.truth is None else f"{c.truth[k] * 1e3:.2f}"
+        for name, s in c.time_sync.items():
+            found = (f"{s.offset_s * 1e3:.1f} +/- {s.sigma_s * 1e3:.1f}", f"{s.chi2_per_dof:.2f}", str(s.pairs)) \
+                if isinstance(s, TimeSync) else (s, "", "")
+            rows.append([c.recording.parent.name or str(c.recording), name, *found, kf, truth])
+    head = ["recording", "tracker", "rate alignment (ms)", "chi2 / dof", "rate pairs", "filter's offset (ms)",
+            "truth (ms)"]
+    return ("<h2>Tracker-to-IMU time offset</h2><p>Rate alignment: the tracker rates over pairs of successive "
+            "measurements against the IMU's, shifted in time (AAS 06-086, Fig 16); it sees the offset only "
+            "through angular acceleration (rate steps, a ringing structural mode), where the filter sees it "
+            "as rate x offset.</p><table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>"
+            + "".join("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in r) + "</tr>" for r in rows) + "</table>")

@@ -223,3 +223,31 @@ def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offs
     written = json.loads((tmp_path / "calibration.json").read_text())["time_sync_rate_alignment"]["ast1"]
     assert written["sigma_s"] == pytest.approx(found["flexible"].sigma_s)
     assert "Tracker-to-IMU time offset" in (tmp_path / "report.html").read_text()
+
+
+def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(table5_start, tmp_path):
+    """Issue 9 item 7, the loop closed: ea_spin (second 20 min of 40 scored) with the Table 4
+    calibration's fsw_params.toml in place of the profile's [fsw_params] (the true values)."""
+    import json
+    text = (ROOT / "profiles/ea_spin.toml").read_text().replace("warmup_s = 3600.0", "warmup_s = 1200.0")
+    head, rest = text.split("[fsw_params]")
+    block = (table5_start / "cal/fsw_params.toml").read_text()
+    profiles = {"true": text, "calibrated": head + block + rest[rest.index("[[criteria]]"):]}
+    metrics = {}
+    for name, body in profiles.items():
+        (tmp_path / f"{name}.toml").write_text(body)
+        assert hil(["run", str(tmp_path / f"{name}.toml"), "--fsw", "build49", "--duration", "2400",
+                    "--out", str(tmp_path / name), "--no-progress"]) in (0, 1)
+        metrics[name] = json.loads((tmp_path / name / "summary.json").read_text())["metrics"]
+    true, cal = metrics["true"], metrics["calibrated"]
+    # measured: bias error max 0.00142 deg/h both, NEES 8.05 vs 8.50, attitude NEES 3.93 vs 4.38
+    assert cal["bias_error_max_deg_h"] <= 1.25 * true["bias_error_max_deg_h"] + 0.0005
+    assert cal["nees_mean"] <= 1.25 * true["nees_mean"]
+    assert cal["nees_attitude_mean"] <= 1.25 * true["nees_attitude_mean"]
+    assert cal["bias_within_3sigma_fraction"] >= true["bias_within_3sigma_fraction"] - 0.01
+    # the scorer's bias truth is the bias the FSW can know (its calibration's error x the body
+    # rate): that error must be small beside the profile's 0.02 deg/h criterion (measured: 0.76
+    # arcsec, 5.3 ppm of calibration error, ~0.001 deg/h at the EA spin's 103 deg/h)
+    spin_deg_h = 0.028571 * 3600
+    gap = cal["gyro_calibration_gap_arcsec"] * ARCSEC + cal["gyro_calibration_gap_ppm"] * 1e-6
+    assert gap * spin_deg_h < 0.002

@@ -15,9 +15,11 @@ interval-censored likelihood P(A < put <= B) with an exponential put delay of un
 It is concave in the clock model, so Newton with a feasibility-keeping line search finds the
 optimum; mu is re-estimated between Newton solves (1-D concave problem, weak prior), which makes
 the fit valid from zero jitter (mu -> floor: the brackets become hard) to heavy jitter. The
-clock model is t(tau) = M_a + (tau - tau_a) + c0 + c1 v + c2 v^2 (v: IMU time from the newest
-data, in units of SCALE_S): offset, rate and rate drift, so a wandering drift rate is tracked
-and between bursts the estimate coasts on the fitted rate. Why not the alternatives: a hard
+clock model is t(tau) = M_a + (tau - tau_a) + c0 + c1 v + c2 v^2 + c3 v^3 (v: IMU time from the
+newest data, in units of SCALE_S): offset, rate, rate drift and its bend (priors on the last
+two), so a wandering drift rate is tracked and between bursts the estimate coasts on the fitted
+rate. The window holds WINDOW_BURSTS drift periods (at least window_s): a burst fixes the
+offset, several the rate, whatever the clock's drift. Why not the alternatives: a hard
 interval (set-membership) filter is wrong with delay jitter (its lower bounds are soft); a
 Gaussian filter with moment matching needs mu known; a particle filter costs too much per message.
 
@@ -26,9 +28,12 @@ are the only ones with a non-negligible likelihood gradient), plus the tightest 
 one of each second whatever the margin (so a wrong start-up estimate cannot throw away the burst
 that corrects it), in a fixed-capacity ring buffer; the fit runs at Sync, and only when new
 near-binding constraints arrived. Per message: one polynomial evaluation and a few comparisons.
-Limits: the first burst alone fixes the offset but hardly the rate (within a burst the rate is
-confounded with mu), so tags are good from the second burst on; the rate-drift prior
-(drift_sigma_ppm_per_h) trades noise against tracking a wander much faster than the thermal one.
+Once locked, a second's redundant constraints are merged into weighted rows (_reduce), so a slow
+clock's long bursts fit in the ring. Limits: the first burst alone fixes the offset but hardly
+the rate (within a burst the rate is confounded with mu), so tags are good from the second
+burst on, and flagged so (tag_valid: SAMPLE_TAG_VALID only with the tag's 1-sigma below 10 us and
+two bursts in); the rate-drift prior (drift_sigma_ppm_per_h) trades noise against tracking a
+wander much faster than the thermal one.
 """
 from __future__ import annotations
 
@@ -42,14 +47,21 @@ from icd.messages import IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, IMU_NOMINAL_L
 MESSAGE_PERIOD_S = IMU_COUNTS_PER_MESSAGE / IMU_COUNTS_PER_S   # IMU seconds between messages
 SCALE_S = 100.0          # time unit of the polynomial (conditioning)
 MINOR_FRAME_S = 0.01     # nominal window width (drift period = one window lost or gained)
+# Fixed design constants (not flight parameters: icd.flight_params registers FitConfig's fields)
+WINDOW_BURSTS = 5.0                  # the fit's window holds this many drift periods (>= window_s) ...
+WINDOW_MAX_S = 3000.0                # ... up to this (longer: the wander's quartic, ~10-20 us, unmodelled)
+MERGE_STEP = 0.1                     # a second's slack constraints merged within this relative slack
+DRIFT_RATE_SIGMA_PPM_PER_H2 = 2.0    # prior on the rate drift's rate (a 0.5 ppm wander over 3 h: 2.2)
+TAG_VALID_SIGMA_S = 10.0e-6          # SAMPLE_TAG_VALID: tag 1-sigma a second ahead below this ...
+VALID_SPAN_PERIODS = 1.0             # ... and binding constraints spanning this many drift periods
 
 
 @dataclass(frozen=True)
 class FitConfig:
     latency_s: float = IMU_NOMINAL_LATENCY_S
     met_resolution_s: float = 1.0e-6      # pull MET quantisation: brackets widened by half of it
-    window_s: float = 900.0               # constraints older than this (MET) leave the fit
-    capacity: int = 12_000                # ring buffer of binding constraints
+    window_s: float = 2400.0              # constraints older than this (MET) leave the fit (or WINDOW_BURSTS)
+    capacity: int = 40_000                # ring buffer of binding constraints
     margin_s: float = 5.0e-5              # keep a constraint this close (plus 5 mu and 4 sigma)
     margin_cap_s: float = 1.0e-3          # ... unless 4 sigma exceeds this
     rate_sigma_ppm: float = 300.0         # prior on the rate error (centred on 0)
@@ -70,21 +82,46 @@ class ConstraintBuffer:
         self.lo = np.zeros(capacity)
         self.hi = np.zeros(capacity)
         self.met = np.zeros(capacity)
+        self.w = np.ones(capacity)           # messages each constraint stands for (thinning)
         self.size = 0
         self._next = 0
 
-    def add(self, u, lo, hi, met) -> None:
+    def add(self, u, lo, hi, met, w=1.0) -> None:
         """One constraint, or arrays of them in order (the oldest overwritten when full)."""
         n = np.size(u)
         at = slice(self._next, self._next + n) if self._next + n <= len(self.u) else \
             (self._next + np.arange(n)) % len(self.u)             # a slice unless it wraps
-        self.u[at], self.lo[at], self.hi[at], self.met[at] = u, lo, hi, met
+        self.u[at], self.lo[at], self.hi[at], self.met[at], self.w[at] = u, lo, hi, met, w
         self._next = (self._next + n) % len(self.u)
         self.size = min(self.size + n, len(self.u))
 
-    def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def compact(self, reduce) -> None:
+        """Replace the rows (u, lo, hi, met, w), oldest first, by reduce(rows)."""
+        order = (self._next + np.arange(self.size)) % len(self.u) if self.size == len(self.u) else np.arange(self.size)
+        rows = reduce(*(a[order] for a in (self.u, self.lo, self.hi, self.met, self.w)))
+        self.size = self._next = 0
+        self.add(*rows)
+
+    def reduce_newest(self, n: int, reduce) -> None:
+        """Replace the n rows added last by reduce(rows) (no more rows than n)."""
+        if n <= 0:
+            return
+        cap = len(self.u)
+        n = min(n, self.size)
+        at = (self._next - n + np.arange(n)) % cap
+        rows = reduce(*(a[at] for a in (self.u, self.lo, self.hi, self.met, self.w)))
+        full = self.size == cap
+        self._next = (self._next - n) % cap
+        self.size -= n
+        self.add(*rows)
+        if full:                      # the freed slots stay inside a full ring: out of every window
+            freed = at[len(rows[0]):]
+            self.met[freed], self.w[freed], self.size = -math.inf, 0.0, cap
+
+    def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         keep = self.met[:self.size] >= since_met
-        return self.u[:self.size][keep], self.lo[:self.size][keep], self.hi[:self.size][keep]
+        n = self.size
+        return self.u[:n][keep], self.lo[:n][keep], self.hi[:n][keep], self.w[:n][keep]
 
 
 def _pushed(delta: np.ndarray, lo: np.ndarray) -> np.ndarray:
@@ -133,17 +170,18 @@ class DelayTerms:
     """The delay mean's score: d/dlam and d2/dlam2 of the log-likelihood (with a Gamma prior
     k log lam - s lam); the parts that do not depend on lam computed once per re-estimate."""
 
-    def __init__(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    def __init__(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray | float = 1.0) -> None:
         pushed = delta < lo
         self.x = np.where(pushed, hi - lo, hi - delta)
-        self.xx = self.x * self.x
-        self.pushed_sum = np.sum(np.where(pushed, lo - delta, 0.0))
+        self.wx = self.x * w
+        self.wxx = self.wx * self.x
+        self.pushed_sum = np.sum(np.where(pushed, (lo - delta) * w, 0.0))
 
     def score(self, lam: float, k: float, s: float) -> tuple[float, float]:
         x = self.x
         q = np.exp(-lam * x) / -np.expm1(-lam * x)
-        g = float(np.sum(x * q) - self.pushed_sum) + k / lam - s
-        h = -float(np.sum(self.xx * q * (1.0 + q))) - k / lam ** 2
+        g = float(np.sum(self.wx * q) - self.pushed_sum) + k / lam - s
+        h = -float(np.sum(self.wxx * q * (1.0 + q))) - k / lam ** 2
         return g, h
 
 
@@ -161,8 +199,8 @@ class WindowBracketFit:
     def __init__(self, config: FitConfig = FitConfig()) -> None:
         self.cfg = config
         self.buffer = ConstraintBuffer(config.capacity)
-        self.beta = np.zeros(3)            # c0, c1, c2 of delta(v), v = (u - u_ref) / SCALE_S
-        self.cov = np.full((3, 3), np.nan)
+        self.beta = np.zeros(4)            # c0..c3 of delta(v), v = (u - u_ref) / SCALE_S
+        self.cov = np.full((4, 4), np.nan)
         self.u_ref = 0.0
         self.delay_mean_s = config.delay_prior_mean_s
         self.anchor: tuple[float, float] | None = None   # (tau_a, M_a)
@@ -171,6 +209,8 @@ class WindowBracketFit:
         self._margin = config.margin_s
         self.tag_sigma_s = math.inf                      # Laplace 1-sigma of the tag a second ahead
         self._fresh = 0
+        self._locked = False                             # calibrated once: rows merged from then on
+        self._binding_span = 0.0                         # IMU time spanned by the binding constraints
         self._last_met = 0.0
         self._tightest: list = [math.inf, None, -math.inf, None]   # slack_hi, row, slack_lo, row
 
@@ -225,77 +265,142 @@ class WindowBracketFit:
         if slack_lo[k] > self._tightest[2]:
             self._tightest[2], self._tightest[3] = float(slack_lo[k]), row(k)
 
+    def _reduce(self, u, lo, hi, met, w):
+        """Constraints (u, lo, hi, met, w) to store: fewer rows, weighted w, same likelihood.
+        Why: a burst sweeps the put phase past a pull edge by |rate| x 10 ms per message (0.1 us
+        at 10 ppm), so a slow clock's burst left ~15,000 near constraints; the 12,000 ring then
+        held under one burst and the rate was unknown between bursts (100-800 us errors at 10-20
+        ppm). A second's rows are merged (weighted means of u, lo, hi; w their count) where that
+        keeps their summed log-likelihood: puts delayed well past the lower edge (lo - delta >
+        band: linear in delta, so exactly), and rows with both edges beyond the band whose slack
+        x = min(hi - delta, delta - lo) agrees to a factor 1 + MERGE_STEP (smooth on that scale).
+        Each row is still one observed outcome: nothing is dropped (dropping one in k read in
+        time would forget which puts were late, and cost accuracy). Before the first lock-in
+        (no reliable delta) every row is kept; after it, the band kept whole is the margin plus
+        4 sigma of the prediction however large."""
+        if not self._locked or not len(u) or not math.isfinite(self.tag_sigma_s):
+            return u, lo, hi, met, w
+        pred = self._delta(u)
+        band = self.cfg.margin_s + 4.0 * self.tag_sigma_s
+        s_hi, s_lo = hi - pred, pred - lo
+        pushed = -s_lo > band
+        x = np.minimum(s_hi, s_lo)
+        merge = pushed | (x > band)
+        if np.count_nonzero(merge) < 2:
+            return u, lo, hi, met, w
+        edge = np.where(pushed, 0, np.where(s_hi < s_lo, 1, 2))
+        scale = np.floor(np.log(np.maximum(x, band) / band) / math.log1p(MERGE_STEP))
+        key = (np.floor(met) * 4 + edge) * 4096 + np.where(pushed, 0, np.minimum(scale, 4095))
+        _, group = np.unique(key[merge], return_inverse=True)
+        wm = w[merge]
+        total = np.bincount(group, wm)
+        mean = lambda a: np.bincount(group, a[merge] * wm) / total
+        last = np.full(len(total), -np.inf)
+        np.maximum.at(last, group, met[merge])
+        merged = (mean(u), mean(lo), mean(hi), last, total)
+        rows = [np.concatenate([a[~merge], b]) for a, b in zip((u, lo, hi, met, w), merged)]
+        order = np.argsort(rows[3], kind="stable")
+        return tuple(r[order] for r in rows)
+
     # --- per second ----------------------------------------------------------------------
     def update(self) -> None:
         """Refit (at Sync) when new binding constraints arrived: a warm-started Newton solve
-        for the clock model, then one re-estimate of the delay mean (it converges over seconds)."""
-        for row in {self._tightest[1], self._tightest[3]} - {None}:
-            self.buffer.add(*row)
+        for the clock model, then one re-estimate of the delay mean (it converges over seconds).
+        The second's new rows are merged first (_reduce; here, not per pull, so that arrays of
+        pulls cut anywhere store what pull-by-pull observation does)."""
+        if self._locked:
+            self.buffer.reduce_newest(self._fresh, self._reduce)
+        for row in ({self._tightest[1], self._tightest[3]} - {None}) if not self.calibrated else ():
+            self.buffer.add(*row)     # once locked the margin's 4 sigma keeps what can correct it
         self._tightest = [math.inf, None, -math.inf, None]
         if self._fresh == 0 or self.anchor is None:
+            if self.anchor is not None and np.isfinite(self.cov[0, 0]):
+                self._set_margin()       # coasting: the tag's sigma grows with the horizon
             return
         self._fresh = 0
-        u, lo, hi = self.buffer.recent(self._last_met - self.cfg.window_s)
+        if self.calibrated and not self._locked:
+            # the constraints stored before lock-in were kept whole (no reliable delta): merge them now
+            self._locked = True
+            self.buffer.compact(self._reduce)
+        u, lo, hi, w = self.buffer.recent(self._last_met - self.window_s())
         self._recentre(float(u.max()))
         x = self._design(u)
-        delta = self._newton(x, lo, hi)
-        self._fit_delay(delta, lo, hi)
+        delta = self._newton(x, lo, hi, w)
+        self._fit_delay(delta, lo, hi, w)
         self._set_margin()
+        band = self.cfg.margin_s + 4.0 * self.tag_sigma_s
+        binding = u[(hi - delta < band) | (delta - lo < band)]
+        self._binding_span = float(binding.max() - binding.min()) if len(binding) else 0.0
+
+    def window_s(self) -> float:
+        """MET span of the fit: window_s, or WINDOW_BURSTS drift periods (up to WINDOW_MAX_S).
+        Why: a burst fixes the offset, the rate comes from several; at 20 ppm a burst comes every
+        500 s, so a fixed 900 s held one or two and the coasting error grew to tens of us."""
+        if not self.calibrated:
+            return self.cfg.window_s
+        return min(max(self.cfg.window_s, WINDOW_BURSTS * self.drift_period_s), max(WINDOW_MAX_S, self.cfg.window_s))
 
     def _design(self, u: np.ndarray) -> np.ndarray:
         v = (u - self.u_ref) / SCALE_S
-        x = np.empty((len(v), 3))                # np.column_stack([1, v, v^2]) in three writes
+        x = np.empty((len(v), 4))                # np.column_stack([1, v, v^2, v^3]) in four writes
         x[:, 0], x[:, 1] = 1.0, v
         np.multiply(v, v, out=x[:, 2])
+        np.multiply(x[:, 2], v, out=x[:, 3])
         return x
 
     def _recentre(self, u_ref: float) -> None:
         d = (u_ref - self.u_ref) / SCALE_S
-        c0, c1, c2 = self.beta
-        self.beta = np.array([c0 + c1 * d + c2 * d * d, c1 + 2 * c2 * d, c2])
+        c0, c1, c2, c3 = self.beta
+        self.beta = np.array([c0 + d * (c1 + d * (c2 + d * c3)), c1 + d * (2 * c2 + 3 * c3 * d), c2 + 3 * c3 * d, c3])
         self.u_ref = u_ref
 
     def _prior(self) -> np.ndarray:
-        """Information (diagonal) of the zero-centred priors on offset, rate and rate drift: the
-        offset's (1 s) only keeps the Hessian invertible before the first burst."""
+        """Information (diagonal) of the zero-centred priors on offset, rate, rate drift and its
+        rate: the offset's (1 s) only keeps the Hessian invertible before the first burst. Why the
+        cubic: a 0.5 ppm wander over 3 h bends the rate by ~2 ppm/h^2, which a quadratic fit over
+        the 2,000-4,000 s a slow clock needs for a few bursts misses by tens of us; its prior
+        puts that bend's uncertainty into tag_sigma_s when the bursts cannot fix it."""
         s_rate = self.cfg.rate_sigma_ppm * 1e-6 * SCALE_S
         s_drift = self.cfg.drift_sigma_ppm_per_h * 1e-6 / 3600.0 / 2 * SCALE_S ** 2
-        return np.array([1.0, s_rate ** -2, s_drift ** -2])
+        s_bend = DRIFT_RATE_SIGMA_PPM_PER_H2 * 1e-6 / 3600.0 ** 2 / 6 * SCALE_S ** 3
+        return np.array([1.0, s_rate ** -2, s_drift ** -2, s_bend ** -2])
 
     @staticmethod
-    def _value(beta, x, lo, hi, lam, info) -> float:
+    def _value(beta, x, lo, hi, w, lam, info) -> float:
         """The objective alone (the line search needs no derivatives)."""
-        return float(bracket_values(x @ beta, lo, hi, lam).sum()) - 0.5 * float(info @ beta ** 2)
+        return float(bracket_values(x @ beta, lo, hi, lam) @ w) - 0.5 * float(info @ beta ** 2)
 
     @staticmethod
-    def _objective(beta, x, lo, hi, lam, info) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        """Value, gradient and Hessian, and delta = x beta."""
+    def _objective(beta, x, lo, hi, w, lam, info) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """Value, gradient and Hessian (constraints weighted by w), and delta = x beta."""
         delta = x @ beta
         value, d1, d2 = bracket_terms(delta, lo, hi, lam)
-        f = float(value.sum()) - 0.5 * float(info @ beta ** 2)
+        d1 *= w
+        d2 *= w
+        f = float(value @ w) - 0.5 * float(info @ beta ** 2)
         g = x.T @ d1 - info * beta
         h = _weighted(x, d2).T @ x - np.diag(info)
         return f, g, h, delta
 
-    def _newton(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def _newton(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Fit beta; returns x beta."""
         lam = 1.0 / self.delay_mean_s
         info = self._prior()
         beta = self._feasible(self.beta, x, hi)
-        f, g, h, delta = self._objective(beta, x, lo, hi, lam, info)
+        f, g, h, delta = self._objective(beta, x, lo, hi, w, lam, info)
         for _ in range(self.cfg.newton_iterations):
             step = -np.linalg.solve(h, g)
             dx = x @ step
             room = np.where(dx > 0, (hi - delta) / np.where(dx > 0, dx, 1.0), np.inf)
             alpha, slope = min(1.0, 0.99 * float(room.min())), float(g @ step)
             while alpha > 1e-12:
-                if self._value(beta + alpha * step, x, lo, hi, lam, info) >= f + 1e-4 * alpha * slope:
+                if self._value(beta + alpha * step, x, lo, hi, w, lam, info) >= f + 1e-4 * alpha * slope:
                     break
                 alpha *= 0.5
             else:
                 break
             beta = beta + alpha * step
-            f, g, h, delta = self._objective(beta, x, lo, hi, lam, info)
+            f, g, h, delta = self._objective(beta, x, lo, hi, w, lam, info)
             if float(np.abs(alpha * dx).max()) < 1e-9:
                 break
         self.beta = beta
@@ -308,14 +413,14 @@ class WindowBracketFit:
         excess = float((x @ beta - hi).max())
         if excess < -1e-9:
             return beta
-        return beta - np.array([excess + 1e-7, 0.0, 0.0])
+        return beta - np.array([excess + 1e-7, 0.0, 0.0, 0.0])
 
-    def _fit_delay(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    def _fit_delay(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray) -> None:
         cfg = self.cfg
         k, s = cfg.delay_prior_count, cfg.delay_prior_count * cfg.delay_prior_mean_s
         lam_min, lam_max = 1.0 / cfg.delay_max_s, 1.0 / cfg.delay_min_s
         lam = 1.0 / self.delay_mean_s
-        terms = DelayTerms(delta, lo, hi)
+        terms = DelayTerms(delta, lo, hi, w)
         for _ in range(cfg.delay_iterations):
             g, h = terms.score(lam, k, s)
             new = min(max(lam - g / h, lam / 4), lam * 4, lam_max)
@@ -329,7 +434,7 @@ class WindowBracketFit:
     def _set_margin(self) -> None:
         """Margin for storing constraints: base + 4 sigma of the prediction a second ahead."""
         v = (self._last_u() + 1.0 - self.u_ref) / SCALE_S
-        xv = np.array([1.0, v, v * v])
+        xv = np.array([1.0, v, v * v, v * v * v])
         self.tag_sigma_s = math.sqrt(max(float(xv @ self.cov @ xv), 0.0))
         spread = 4.0 * self.tag_sigma_s
         # an estimate uncertain by more than a millisecond cannot tell binding from slack
@@ -342,8 +447,8 @@ class WindowBracketFit:
     # --- outputs -------------------------------------------------------------------------
     def _delta(self, u: float | np.ndarray):
         v = (u - self.u_ref) / SCALE_S
-        c0, c1, c2 = self.beta
-        return c0 + v * (c1 + v * c2)
+        c0, c1, c2, c3 = self.beta
+        return c0 + v * (c1 + v * (c2 + v * c3))
 
     def met_of(self, tau: float | np.ndarray):
         """MET of the sampling instant of the message(s) with unwrapped IMU time tau."""
@@ -357,10 +462,18 @@ class WindowBracketFit:
         return 4.0 * self.tag_sigma_s < self.cfg.margin_cap_s
 
     @property
+    def tag_valid(self) -> bool:
+        """Tags trusted (SAMPLE_TAG_VALID): their 1-sigma a second ahead is below TAG_VALID_SIGMA_S
+        and the binding constraints span most of a drift period (two bursts). Why both: within
+        the first burst the rate is confounded with the delay mean and the Laplace sigma is
+        over-confident (valid tags 50-90 us off at -20 and -80 ppm on sigma alone)."""
+        return self.tag_sigma_s < TAG_VALID_SIGMA_S and self._binding_span >= VALID_SPAN_PERIODS * self.drift_period_s
+
+    @property
     def rate_error_ppm(self) -> float:
         """IMU clock rate error dtau/dt - 1 at the newest message, ppm (negative: IMU slow)."""
         v = (self._last_u() - self.u_ref) / SCALE_S
-        slope = (self.beta[1] + 2.0 * self.beta[2] * v) / SCALE_S
+        slope = (self.beta[1] + v * (2.0 * self.beta[2] + 3.0 * self.beta[3] * v)) / SCALE_S
         return (1.0 / (1.0 + slope) - 1.0) * 1e6
 
     @property
@@ -371,4 +484,4 @@ class WindowBracketFit:
 
     def state_size(self) -> int:
         """Numbers held: constant whatever the run length (the ring buffer is preallocated)."""
-        return 4 * len(self.buffer.u) + self.beta.size + self.cov.size + 8
+        return 5 * len(self.buffer.u) + self.beta.size + self.cov.size + 8

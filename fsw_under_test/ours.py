@@ -4,7 +4,9 @@
 stale pulls carry no rate and are never rejected; a skip's dTheta spans its longer dt.
 1 Hz path: every pull's constraint goes into fsw_under_test.clock_fit.WindowBracketFit; at Sync
 the fit is updated and each message read this second is tagged with the fitted MET of its
-sampling instant (causal: nothing after Sync(n) can change the tags of second n).
+sampling instant (causal: nothing after Sync(n) can change the tags of second n); the tags carry
+SAMPLE_TAG_VALID only while the fit is trusted (WindowBracketFit.tag_valid: its tag 1-sigma below
+10 us with two bursts in the window).
 Run as `python -m fsw_under_test.ours`; flight parameters (HIL_FSW_PARAMS) may set any
 FitConfig field, and `imu_latency_s` as for Build 4.9.
 """
@@ -50,7 +52,10 @@ class Ours(FlightSoftware):
         aligned = self.counter.exact and abs(messages - MESSAGES_PER_S) == 1
         status = (STATUS_IMU_OK if not np.all(np.isnan(rates)) else 0) \
             | (STATUS_CLOCK_MODEL if calibrated else 0) | (STATUS_ALIGNED if aligned else 0)
-        return SecondReport(samples=count_based_samples(obs, rates, dts, tags), messages=messages, status=status,
+        # SAMPLE_TAG_VALID only while the fit is trusted (fit.tag_valid); before lock-in and in long
+        # coasts the tag is still sent, and the attitude task above uses it as before
+        samples = count_based_samples(obs, rates, dts, tags, tag_valid=self.fit.tag_valid)
+        return SecondReport(samples=samples, messages=messages, status=status,
                             stale=self.unwrapper.stale, skipped=self.unwrapper.skipped, rejected=0,
                             drift_ppm=self.fit.rate_error_ppm if calibrated else math.nan,
                             drift_period=self.fit.drift_period_s if calibrated else math.nan, extra=extra)

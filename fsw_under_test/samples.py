@@ -52,10 +52,13 @@ class CountRates:
         return rates, dts
 
 
-def count_based_samples(obs: Observations, rates: np.ndarray, dts: np.ndarray, tags: np.ndarray) -> np.ndarray:
-    """FswSample records of the 50 Hz path: every pull tagged, rate where one was computed."""
+def count_based_samples(obs: Observations, rates: np.ndarray, dts: np.ndarray, tags: np.ndarray,
+                        tag_valid: bool = True) -> np.ndarray:
+    """FswSample records of the 50 Hz path: every pull tagged, rate where one was computed;
+    SAMPLE_TAG_VALID unless tag_valid is False (the tag is still sent: the FSW does not trust it)."""
     rated = rates[:, 0] == rates[:, 0]           # not NaN
-    flags = np.where(obs.is_new, SAMPLE_NEW | SAMPLE_TAG_VALID, SAMPLE_STALE | SAMPLE_TAG_VALID)
+    tag = SAMPLE_TAG_VALID if tag_valid else 0
+    flags = np.where(obs.is_new, SAMPLE_NEW | tag, SAMPLE_STALE | tag)
     flags |= rated * SAMPLE_RATE_VALID
     skipped = obs.n_skipped
     if np.maximum.reduce(skipped, initial=0):

@@ -31,26 +31,31 @@ class Tags:
     second: np.ndarray      # second of each tagged sample
     error: np.ndarray       # FSW tag - true sampling MET, s
     drift_ppm: np.ndarray   # per second, as published
+    valid: np.ndarray       # SAMPLE_TAG_VALID of each sample
 
 
-def run(fsws: list, profile: Profile, duration_s: float | None = None, lost: float = 0.0) -> list[Tags]:
-    """Feed the same pulls to every FSW; per FSW, the tag errors of all tagged samples."""
+def run(fsws: list, profile: Profile, duration_s: float | None = None, lost: float = 0.0,
+        valid_only: bool = True) -> list[Tags]:
+    """Feed the same pulls to every FSW; per FSW, the tag errors of the samples flagged
+    SAMPLE_TAG_VALID (of every sample with valid_only False)."""
     rng = np.random.default_rng(7)
-    rows = [([], [], []) for _ in fsws]
+    rows = [([], [], [], []) for _ in fsws]
     for frame in Scenario(profile).major_frames(duration_s):
         t = frame.truth
         sample_met = dict(zip(t.msg_index.tolist(), t.msg_sample_met))
         index_of = dict(zip(t.pull_seq.tolist(), t.pull_index.tolist()))
         pulls = frame_inputs(frame)[0]
         pulls = pulls[[rng.random() >= lost for _ in pulls]]
-        for fsw, (sec, err, drift) in zip(fsws, rows):
+        for fsw, (sec, err, drift, valid) in zip(fsws, rows):
             report = fsw.on_second(frame.second, pulls, NO_TRACKERS, [])
             drift.append(report.drift_ppm)
             for s in report.samples:
-                if s["flags"] & SAMPLE_TAG_VALID and index_of[int(s["pull_seq"])] in sample_met:
+                flagged = bool(s["flags"] & SAMPLE_TAG_VALID)
+                if (flagged or not valid_only) and index_of[int(s["pull_seq"])] in sample_met:
                     sec.append(frame.second)
                     err.append(s["time_tag"] - sample_met[index_of[int(s["pull_seq"])]])
-    return [Tags(np.array(s), np.array(e), np.array(d)) for s, e, d in rows]
+                    valid.append(flagged)
+    return [Tags(np.array(s), np.array(e), np.array(d), np.array(v, bool)) for s, e, d, v in rows]
 
 
 def rms_after_warmup(tags: Tags, profile: Profile) -> float:
@@ -133,8 +138,8 @@ def test_tracks_a_wander_four_times_the_default():
 
 def test_tags_of_a_second_do_not_depend_on_later_data():
     profile = parse_profile('[run]\nname = "causal"\nduration_s = 250.0\nseed = 11\n')
-    (full,) = run([Ours()], profile, 250.0)
-    (cut,) = run([Ours()], profile, 220.0)
+    (full,) = run([Ours()], profile, 250.0, valid_only=False)
+    (cut,) = run([Ours()], profile, 220.0, valid_only=False)
     n = len(cut.error)
     assert np.all(full.second[:n] == cut.second) and full.second[n] > cut.second[-1]
     np.testing.assert_array_equal(full.error[:n], cut.error)
@@ -162,3 +167,48 @@ def test_fit_is_uncalibrated_until_it_has_seen_a_burst():
         fit.observe(10_000 + 0.01 * k, 0.01 * k - 0.0055, np.ones(100, bool), np.zeros(100, int))
         fit.update()
     assert not fit.calibrated and math.isfinite(float(fit.met_of(1.0)))
+
+
+# --- clocks nobody tuned it to (issue 9): the clock sweep's corners ----------------------
+
+def clock_corner(rate_ppm: float, duration_s: float, jitter_s: float = 3.0e-4, first_pull_s: float = 2.0e-3) -> Profile:
+    return parse_profile(f'[run]\nname = "corner"\nduration_s = {duration_s}\nseed = 300\n'
+                         f'[imu_clock]\nrate_error_ppm = {rate_ppm}\nput_jitter_s = {jitter_s}\n'
+                         f'[bus]\nfirst_pull_delay_s = {first_pull_s}\n')
+
+
+# rate (ppm): run length and the MET after which most tags must be trusted (s), that share.
+# Jitter 0.3 ms and first-pull delay 2 ms, the sweep's worst; runs as short as the bursts allow
+# (a burst every 10 ms / rate: 125 s at 80 ppm, 500 s at 20 ppm).
+CORNERS = {80.0: (1200.0, 700.0, 0.5), -80.0: (1200.0, 700.0, 0.5),
+           20.0: (2600.0, 2000.0, 0.5), -20.0: (2600.0, 2000.0, 0.3)}
+
+
+@pytest.fixture(scope="module", params=sorted(CORNERS))
+def corner_run(request):
+    duration, _, _ = CORNERS[request.param]
+    profile = clock_corner(request.param, duration)
+    (tags,) = run([Ours()], profile, valid_only=False)
+    return request.param, profile, tags
+
+
+def test_tags_flagged_valid_are_within_10_us_rms_from_the_start(corner_run):
+    """Every tag the FSW flags SAMPLE_TAG_VALID, lock-in included: the flag, not a warm-up, hides
+    the untrusted ones (the scorer counts only flagged tags)."""
+    rate, _, tags = corner_run
+    e = tags.error[tags.valid]
+    assert len(e) and np.sqrt(np.mean(e ** 2)) <= 10e-6, f"{rate} ppm: {np.sqrt(np.mean(e ** 2)) * 1e6:.2f} us RMS"
+
+
+def test_tags_before_lock_in_are_flagged_not_valid(corner_run):
+    rate, profile, tags = corner_run
+    first = tags.second < profile.run.start_met + 30.0       # no burst yet: nothing fixes the offset
+    assert not tags.valid[first].any()
+    assert np.abs(tags.error[~tags.valid]).max() > 100e-6    # and what it hid was worth hiding
+
+
+def test_most_tags_are_trusted_once_the_window_holds_bursts(corner_run):
+    rate, profile, tags = corner_run
+    _, scored_from, share = CORNERS[rate]
+    late = tags.second >= profile.run.start_met + scored_from
+    assert tags.valid[late].mean() >= share, f"{rate} ppm: {tags.valid[late].mean():.2f} of the tags valid"

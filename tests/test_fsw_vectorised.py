@@ -281,7 +281,9 @@ def test_build49_mid_window_tags_are_the_per_pull_rule(seed, n):
     pull repeats the tag its message got when first read (also across seconds)."""
     from fsw_under_test.build49 import Build49
     rng = np.random.default_rng(seed)
-    records = pull_records(random_pulls(rng, n, fast=False))
+    pulls = random_pulls(rng, n, fast=False)
+    assume(pulls)                     # every pull lost on the link: nothing to tag
+    records = pull_records(pulls)
     fsw, got = Build49(), []
     for part in cut(rng, len(records)):
         got.append(fsw.sampling_tags(fsw.unwrapper.observe(records[part])))

@@ -87,11 +87,13 @@ def _imu(path: Path, pulls: np.ndarray, samples: np.ndarray, tag_source: str):
         tag_of = dict(zip(samples["pull_seq"].tolist(),
                           np.where(samples["flags"] & SAMPLE_TAG_VALID, samples["time_tag"], np.nan).tolist()))
         tags = np.array([tag_of.get(s, np.nan) for s in pulls["pull_seq"].tolist()])
-        new &= np.isfinite(tags)
     counts = imu["gyro"][new].astype(np.int64)
     steps = (np.diff(counts, axis=0) + 32768) % 65536 - 32768      # 16-bit counters roll over
     angle = np.vstack([np.zeros((1, 4)), np.cumsum(steps, axis=0)]) * GYRO_LSB_RAD
-    t, seq = tags[new], pulls["pull_seq"][new]
+    # unwrapped over every new message; then only those with a tag (an FSW may leave some
+    # untrusted, e.g. ours before its clock fit locks in): a gap must not skip a counter wrap
+    tagged = np.isfinite(tags[new])
+    t, seq, angle = tags[new][tagged], pulls["pull_seq"][new][tagged], angle[tagged]
     keep = np.concatenate([[True], np.diff(t) > 0])                 # a tag must advance
     return t[keep], seq[keep], angle[keep]
 

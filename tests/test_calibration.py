@@ -81,6 +81,19 @@ def test_recovers_every_parameter_of_the_closed_form_models_within_its_sigma():
         assert rms == pytest.approx([4.5, 4.5, 41.0], rel=0.1), name
 
 
+def test_a_gap_in_the_imu_tags_across_a_turn_start_leaves_the_estimates_within_their_sigma():
+    """An FSW may leave tags untrusted for a while (ours before its clock fit locks in): the
+    ground drops those samples, and tracker epochs inside the gap have no IMU angle to compare."""
+    from dataclasses import replace
+    data = _synthetic(TABLE5_LIKE[:4])
+    kept = (data.imu_tag < 250.0) | (data.imu_tag > 340.0)     # the end of +Z, its hold, the start of -Z
+    gapped = replace(data, imu_tag=data.imu_tag[kept], imu_pull_seq=data.imu_pull_seq[kept],
+                     gyro_angle=data.gyro_angle[kept])
+    estimate, sigma = _scaled(AlignmentFilter().run(gapped))
+    z = (estimate - TRUTH) / sigma
+    assert np.all(np.abs(z) < 4.0), dict(zip([i.name for i in model.param_info()], z.round(2)))
+
+
 def test_turns_about_one_axis_leave_the_other_axes_parameters_unobserved_at_their_prior():
     result = AlignmentFilter().run(_synthetic([((0, 1, 0), 90), ((0, -1, 0), 90)]))
     estimate, sigma = _scaled(result)

@@ -30,6 +30,7 @@ from ground.telemetry import CalibrationData
 N = 3 + N_PARAMS
 TH = slice(0, 3)
 RESIDUAL_SETTLE_S = 60.0     # residual statistics start this long after the first measurement
+MAX_IMU_GAP_S = 0.05        # an IMU interval longer than this (5 messages) is a gap: no epoch inside
 
 
 @dataclass(frozen=True)
@@ -240,11 +241,15 @@ def _integrate(q0: Rotation, phi: np.ndarray) -> Rotation:
 
 
 def _epochs(data: CalibrationData) -> _Epochs:
+    """Tracker epochs inside the IMU data and not in a gap of it (IMU samples without a tag: the
+    angle across a gap is exact at its ends, not in between)."""
     by_tag: dict[float, list] = {}
     lo, hi = data.imu_tag[0] + 0.5, data.imu_tag[-1] - 0.5
     for name, trk in sorted(data.trackers.items()):
-        for tag, q in zip(trk.tag_met.tolist(), trk.q):
-            if lo <= tag <= hi:
+        after = np.clip(np.searchsorted(data.imu_tag, trk.tag_met), 1, len(data.imu_tag) - 1)
+        covered = data.imu_tag[after] - data.imu_tag[after - 1] <= MAX_IMU_GAP_S
+        for tag, q, ok in zip(trk.tag_met.tolist(), trk.q, covered.tolist()):
+            if ok and lo <= tag <= hi:
                 by_tag.setdefault(round(tag, 6), []).append((name, q))
     if not by_tag:
         raise ValueError(f"{data.path}: no tracker measurement inside the IMU data")

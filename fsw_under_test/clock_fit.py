@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fsw_under_test.bracket_likelihood import DelayTerms, bracket_terms, bracket_values
+from fsw_under_test.constraint_buffer import ConstraintBuffer
 from icd.messages import IMU_COUNTS_PER_MESSAGE, IMU_COUNTS_PER_S, IMU_NOMINAL_LATENCY_S
 
 MESSAGE_PERIOD_S = IMU_COUNTS_PER_MESSAGE / IMU_COUNTS_PER_S   # IMU seconds between messages
@@ -72,117 +74,6 @@ class FitConfig:
     delay_max_s: float = 4.0e-3
     newton_iterations: int = 15
     delay_iterations: int = 8
-
-
-class ConstraintBuffer:
-    """Fixed-capacity ring of bracket constraints: IMU time u and the bracket (lo, hi] of delta."""
-
-    def __init__(self, capacity: int) -> None:
-        self.u = np.zeros(capacity)
-        self.lo = np.zeros(capacity)
-        self.hi = np.zeros(capacity)
-        self.met = np.zeros(capacity)
-        self.w = np.ones(capacity)           # messages each constraint stands for (thinning)
-        self.size = 0
-        self._next = 0
-
-    def add(self, u, lo, hi, met, w=1.0) -> None:
-        """One constraint, or arrays of them in order (the oldest overwritten when full)."""
-        n = np.size(u)
-        at = slice(self._next, self._next + n) if self._next + n <= len(self.u) else \
-            (self._next + np.arange(n)) % len(self.u)             # a slice unless it wraps
-        self.u[at], self.lo[at], self.hi[at], self.met[at], self.w[at] = u, lo, hi, met, w
-        self._next = (self._next + n) % len(self.u)
-        self.size = min(self.size + n, len(self.u))
-
-    def compact(self, reduce) -> None:
-        """Replace the rows (u, lo, hi, met, w), oldest first, by reduce(rows)."""
-        order = (self._next + np.arange(self.size)) % len(self.u) if self.size == len(self.u) else np.arange(self.size)
-        rows = reduce(*(a[order] for a in (self.u, self.lo, self.hi, self.met, self.w)))
-        self.size = self._next = 0
-        self.add(*rows)
-
-    def reduce_newest(self, n: int, reduce) -> None:
-        """Replace the n rows added last by reduce(rows) (no more rows than n)."""
-        if n <= 0:
-            return
-        cap = len(self.u)
-        n = min(n, self.size)
-        at = (self._next - n + np.arange(n)) % cap
-        rows = reduce(*(a[at] for a in (self.u, self.lo, self.hi, self.met, self.w)))
-        full = self.size == cap
-        self._next = (self._next - n) % cap
-        self.size -= n
-        self.add(*rows)
-        if full:                      # the freed slots stay inside a full ring: out of every window
-            freed = at[len(rows[0]):]
-            self.met[freed], self.w[freed], self.size = -math.inf, 0.0, cap
-
-    def recent(self, since_met: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        keep = self.met[:self.size] >= since_met
-        n = self.size
-        return self.u[:n][keep], self.lo[:n][keep], self.hi[:n][keep], self.w[:n][keep]
-
-
-def _pushed(delta: np.ndarray, lo: np.ndarray) -> np.ndarray:
-    return np.flatnonzero(delta < lo)                      # (few) puts delayed past the lower edge
-
-
-def _pushed_values(delta, lo, hi, lam: float, pushed: np.ndarray) -> np.ndarray:
-    return lam * (delta[pushed] - lo[pushed]) + np.log(-np.expm1(-lam * (hi[pushed] - lo[pushed])))
-
-
-def _log1mexp(z: np.ndarray) -> np.ndarray:
-    """log(-expm1(z)) in place (z < 0)."""
-    np.expm1(z, out=z)
-    np.negative(z, out=z)
-    return np.log(z, out=z)
-
-
-def bracket_values(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float) -> np.ndarray:
-    """Log-likelihood of each bracket (bracket_terms' first part)."""
-    z = hi - delta
-    z *= -lam                                              # -lam (hi - delta)
-    value = _log1mexp(z)
-    pushed = _pushed(delta, lo)
-    value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
-    return value
-
-
-def bracket_terms(delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: float):
-    """Log-likelihood of each bracket and its first and second derivatives in delta."""
-    nz = hi - delta
-    nz *= -lam                                             # -z_hi, z_hi = lam (hi - delta)
-    m1 = np.expm1(nz)
-    np.negative(m1, out=m1)
-    q = np.exp(nz, out=nz)
-    q /= m1                                                # 1 / expm1(z_hi), overflow-free
-    d2 = q * (-lam * lam)
-    d2 *= q + 1.0                                          # -lam^2 q (1 + q)
-    value, d1 = np.log(m1, out=m1), -lam * q
-    pushed = _pushed(delta, lo)
-    value[pushed] = _pushed_values(delta, lo, hi, lam, pushed)
-    d1[pushed], d2[pushed] = lam, 0.0
-    return value, d1, d2
-
-
-class DelayTerms:
-    """The delay mean's score: d/dlam and d2/dlam2 of the log-likelihood (with a Gamma prior
-    k log lam - s lam); the parts that do not depend on lam computed once per re-estimate."""
-
-    def __init__(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray | float = 1.0) -> None:
-        pushed = delta < lo
-        self.x = np.where(pushed, hi - lo, hi - delta)
-        self.wx = self.x * w
-        self.wxx = self.wx * self.x
-        self.pushed_sum = np.sum(np.where(pushed, (lo - delta) * w, 0.0))
-
-    def score(self, lam: float, k: float, s: float) -> tuple[float, float]:
-        x = self.x
-        q = np.exp(-lam * x) / -np.expm1(-lam * x)
-        g = float(np.sum(self.wx * q) - self.pushed_sum) + k / lam - s
-        h = -float(np.sum(self.wxx * q * (1.0 + q))) - k / lam ** 2
-        return g, h
 
 
 def _weighted(x: np.ndarray, w: np.ndarray) -> np.ndarray:

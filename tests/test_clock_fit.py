@@ -15,7 +15,8 @@ import pytest
 
 from fsw_inputs import NO_TRACKERS, frame_inputs
 from fsw_under_test.build49 import Build49
-from fsw_under_test.clock_fit import FitConfig, WindowBracketFit, bracket_terms
+from fsw_under_test.bracket_likelihood import bracket_terms
+from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
 from fsw_under_test.ours import Ours
 from harness.profile import Profile, load_profile, parse_profile
 from harness.scenario import Scenario

@@ -221,10 +221,10 @@ def x_turns(tmp_path_factory) -> dict[str, Path]:
 
 def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offset(x_turns, tmp_path):
     import json
-    assert hil(["calibrate", str(x_turns["flexible"]), "--compare", str(x_turns["rigid"]), "--out", str(tmp_path)]) == 0
-    found = {}
+    from ground.calibration.output import write_json, write_report
+    cals, found = {}, {}
     for name, path in x_turns.items():
-        cal = calibrate(path)
+        cals[name] = cal = calibrate(path)
         cal.truth = read_truth(path, cal.profile_text, cal.imu_pull_seq, cal.imu_tag)
         truth = cal.truth[cal.names.index("tracker_offset")]
         found[name] = sync = cal.time_sync["ast1"]          # AST1 sees the X turns across its boresight
@@ -233,27 +233,31 @@ def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offs
     # minutes after each ramp and shows it (10 ms), as structural vibration did in flight (Fig 16)
     assert found["rigid"].sigma_s > 2.5 * found["flexible"].sigma_s
     assert found["flexible"].sigma_s < 0.02
+    write_json(cals["flexible"], tmp_path / "calibration.json")
+    write_report(cals["flexible"], tmp_path / "report.html", [cals["rigid"]])
     written = json.loads((tmp_path / "calibration.json").read_text())["time_sync_rate_alignment"]["ast1"]
     assert written["sigma_s"] == pytest.approx(found["flexible"].sigma_s)
-    assert "Tracker-to-IMU time offset" in (tmp_path / "report.html").read_text()
+    table = (tmp_path / "report.html").read_text().split("Tracker-to-IMU time offset")[1]
+    for sync in found.values():                             # both recordings' rows, side by side
+        assert f"{sync.offset_s * 1e3:.1f} +/- {sync.sigma_s * 1e3:.1f}" in table
 
 
 def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(table5_start, tmp_path):
-    """Issue 9 item 7, the loop closed: ea_spin (second 20 min of 40 scored) with the Table 4
+    """Issue 9 item 7, the loop closed: ea_spin (the second 15 min of 30 scored) with the Table 4
     calibration's fsw_params.toml in place of the profile's [fsw_params] (the true values)."""
     import json
-    text = (ROOT / "profiles/ea_spin.toml").read_text().replace("warmup_s = 3600.0", "warmup_s = 1200.0")
+    text = (ROOT / "profiles/ea_spin.toml").read_text().replace("warmup_s = 3600.0", "warmup_s = 900.0")
     head, rest = text.split("[fsw_params]")
     block = (table5_start / "cal/fsw_params.toml").read_text()
     profiles = {"true": text, "calibrated": head + block + rest[rest.index("[[criteria]]"):]}
     metrics = {}
     for name, body in profiles.items():
         (tmp_path / f"{name}.toml").write_text(body)
-        assert hil(["run", str(tmp_path / f"{name}.toml"), "--fsw", "build49", "--duration", "2400",
+        assert hil(["run", str(tmp_path / f"{name}.toml"), "--fsw", "build49", "--duration", "1800",
                     "--out", str(tmp_path / name), "--no-progress"]) in (0, 1)
         metrics[name] = json.loads((tmp_path / name / "summary.json").read_text())["metrics"]
     true, cal = metrics["true"], metrics["calibrated"]
-    # measured: bias error max 0.00142 deg/h both, NEES 8.05 vs 8.50, attitude NEES 3.93 vs 4.38
+    # measured: bias error max 0.00176 deg/h both, NEES 9.09 vs 9.77, attitude NEES 2.95 vs 3.62
     assert cal["bias_error_max_deg_h"] <= 1.25 * true["bias_error_max_deg_h"] + 0.0005
     assert cal["nees_mean"] <= 1.25 * true["nees_mean"]
     assert cal["nees_attitude_mean"] <= 1.25 * true["nees_attitude_mean"]

@@ -15,11 +15,14 @@ interval-censored likelihood P(A < put <= B) with an exponential put delay of un
 It is concave in the clock model, so Newton with a feasibility-keeping line search finds the
 optimum; mu is re-estimated between Newton solves (1-D concave problem, weak prior), which makes
 the fit valid from zero jitter (mu -> floor: the brackets become hard) to heavy jitter. The
-clock model is t(tau) = M_a + (tau - tau_a) + c0 + c1 v + c2 v^2 + c3 v^3 (v: IMU time from the
-newest data, in units of SCALE_S): offset, rate, rate drift and its bend (priors on the last
-two), so a wandering drift rate is tracked and between bursts the estimate coasts on the fitted
-rate. The window holds WINDOW_BURSTS drift periods (at least window_s): a burst fixes the
-offset, several the rate, whatever the clock's drift. Why not the alternatives: a hard
+clock model is t(tau) = M_a + (tau - tau_a) + c0 + c1 v + ... + c5 v^5 (v: IMU time from the
+newest data, in units of SCALE_S): offset, rate, rate drift and higher bends, with zero-centred
+priors on all but the offset and rate that follow a thermal wander of the rate (~0.5 ppm over
+hours: the paper's drift period is constant to +/-2 s of 200 s over hours), so the estimate
+coasts between bursts on the rate and its trend. The window holds WINDOW_BURSTS drift periods
+(at least window_s): a burst fixes the offset, several the rate and its trend. Between bursts
+the clock is unobserved: the coast error, not the burst, sets the accuracy of slow clocks
+(10-15 ppm: 700-1,000 s coasts). Why not the alternatives: a hard
 interval (set-membership) filter is wrong with delay jitter (its lower bounds are soft); a
 Gaussian filter with moment matching needs mu known; a particle filter costs too much per message.
 
@@ -51,9 +54,11 @@ SCALE_S = 100.0          # time unit of the polynomial (conditioning)
 MINOR_FRAME_S = 0.01     # nominal window width (drift period = one window lost or gained)
 # Fixed design constants (not flight parameters: icd.flight_params registers FitConfig's fields)
 WINDOW_BURSTS = 5.0                  # the fit's window holds this many drift periods (>= window_s) ...
-WINDOW_MAX_S = 3000.0                # ... up to this (longer: the wander's quartic, ~10-20 us, unmodelled)
+WINDOW_MAX_S = 6000.0                # ... up to this (the quintic follows a 3 h wander over it)
 MERGE_STEP = 0.1                     # a second's slack constraints merged within this relative slack
 DRIFT_RATE_SIGMA_PPM_PER_H2 = 2.0    # prior on the rate drift's rate (a 0.5 ppm wander over 3 h: 2.2)
+DEGREE = 5                           # of the clock polynomial delta(v)
+WANDER_TIMESCALE_S = 1719.0          # priors beyond the cubic: each derivative the one before / this (3 h / 2 pi)
 TAG_VALID_SIGMA_S = 10.0e-6          # SAMPLE_TAG_VALID: tag 1-sigma a second ahead below this ...
 VALID_SPAN_PERIODS = 1.0             # ... and binding constraints spanning this many drift periods
 
@@ -90,8 +95,8 @@ class WindowBracketFit:
     def __init__(self, config: FitConfig = FitConfig()) -> None:
         self.cfg = config
         self.buffer = ConstraintBuffer(config.capacity)
-        self.beta = np.zeros(4)            # c0..c3 of delta(v), v = (u - u_ref) / SCALE_S
-        self.cov = np.full((4, 4), np.nan)
+        self.beta = np.zeros(DEGREE + 1)   # c0..cn of delta(v), v = (u - u_ref) / SCALE_S
+        self.cov = np.full((DEGREE + 1, DEGREE + 1), np.nan)
         self.u_ref = 0.0
         self.delay_mean_s = config.delay_prior_mean_s
         self.anchor: tuple[float, float] | None = None   # (tau_a, M_a)
@@ -233,28 +238,36 @@ class WindowBracketFit:
 
     def _design(self, u: np.ndarray) -> np.ndarray:
         v = (u - self.u_ref) / SCALE_S
-        x = np.empty((len(v), 4))                # np.column_stack([1, v, v^2, v^3]) in four writes
-        x[:, 0], x[:, 1] = 1.0, v
-        np.multiply(v, v, out=x[:, 2])
-        np.multiply(x[:, 2], v, out=x[:, 3])
+        x = np.empty((len(v), len(self.beta)))   # np.vander(v, increasing=True), a column at a time
+        x[:, 0] = 1.0
+        for k in range(1, x.shape[1]):
+            np.multiply(x[:, k - 1], v, out=x[:, k])
         return x
 
     def _recentre(self, u_ref: float) -> None:
         d = (u_ref - self.u_ref) / SCALE_S
-        c0, c1, c2, c3 = self.beta
-        self.beta = np.array([c0 + d * (c1 + d * (c2 + d * c3)), c1 + d * (2 * c2 + 3 * c3 * d), c2 + 3 * c3 * d, c3])
+        n = len(self.beta)
+        # Taylor shift: c'_j = sum_k c_k C(k, j) d^(k - j)
+        self.beta = np.array([sum(self.beta[k] * math.comb(k, j) * d ** (k - j) for k in range(j, n)) for j in range(n)])
         self.u_ref = u_ref
 
     def _prior(self) -> np.ndarray:
-        """Information (diagonal) of the zero-centred priors on offset, rate, rate drift and its
-        rate: the offset's (1 s) only keeps the Hessian invertible before the first burst. Why the
-        cubic: a 0.5 ppm wander over 3 h bends the rate by ~2 ppm/h^2, which a quadratic fit over
-        the 2,000-4,000 s a slow clock needs for a few bursts misses by tens of us; its prior
-        puts that bend's uncertainty into tag_sigma_s when the bursts cannot fix it."""
+        """Information (diagonal) of the zero-centred priors on the coefficients: the offset's (1 s)
+        only keeps the Hessian invertible before the first burst; the rate's is wide; the k-th
+        derivative of delta (k >= 2) has the sigma of a wander's: drift_sigma_ppm_per_h, then
+        DRIFT_RATE_SIGMA_PPM_PER_H2, then each the one before / WANDER_TIMESCALE_S (a sinusoid
+        A sin(t / T) has derivatives A / T^k). Why past the cubic: a slow clock needs a window of
+        several 700-1,000 s drift periods, over which a 3 h wander's fourth derivative leaves a
+        cubic 10-20 us off at the newest burst, and the coast extrapolates that; the priors keep
+        the higher terms from fitting noise and put their uncertainty into tag_sigma_s.
+        Measured (clock_sweep seeds 300-319, every tag after lock-in): cubic over <= 3,000 s
+        worst 10.3 us RMS, quintic over <= 6,000 s worst 8.8 us."""
         s_rate = self.cfg.rate_sigma_ppm * 1e-6 * SCALE_S
         s_drift = self.cfg.drift_sigma_ppm_per_h * 1e-6 / 3600.0 / 2 * SCALE_S ** 2
-        s_bend = DRIFT_RATE_SIGMA_PPM_PER_H2 * 1e-6 / 3600.0 ** 2 / 6 * SCALE_S ** 3
-        return np.array([1.0, s_rate ** -2, s_drift ** -2, s_bend ** -2])
+        d3 = DRIFT_RATE_SIGMA_PPM_PER_H2 * 1e-6 / 3600.0 ** 2        # third derivative of delta, 1/s^2
+        sigmas = [1.0, s_rate, s_drift] + [d3 / WANDER_TIMESCALE_S ** (k - 3) / math.factorial(k) * SCALE_S ** k
+                                            for k in range(3, len(self.beta))]
+        return np.array(sigmas[:len(self.beta)]) ** -2.0
 
     @staticmethod
     def _value(beta, x, lo, hi, w, lam, info) -> float:
@@ -304,7 +317,9 @@ class WindowBracketFit:
         excess = float((x @ beta - hi).max())
         if excess < -1e-9:
             return beta
-        return beta - np.array([excess + 1e-7, 0.0, 0.0, 0.0])
+        shift = np.zeros_like(beta)
+        shift[0] = excess + 1e-7
+        return beta - shift
 
     def _fit_delay(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray) -> None:
         cfg = self.cfg
@@ -325,7 +340,7 @@ class WindowBracketFit:
     def _set_margin(self) -> None:
         """Margin for storing constraints: base + 4 sigma of the prediction a second ahead."""
         v = (self._last_u() + 1.0 - self.u_ref) / SCALE_S
-        xv = np.array([1.0, v, v * v, v * v * v])
+        xv = v ** np.arange(len(self.beta))
         self.tag_sigma_s = math.sqrt(max(float(xv @ self.cov @ xv), 0.0))
         spread = 4.0 * self.tag_sigma_s
         # an estimate uncertain by more than a millisecond cannot tell binding from slack
@@ -338,8 +353,10 @@ class WindowBracketFit:
     # --- outputs -------------------------------------------------------------------------
     def _delta(self, u: float | np.ndarray):
         v = (u - self.u_ref) / SCALE_S
-        c0, c1, c2, c3 = self.beta
-        return c0 + v * (c1 + v * (c2 + v * c3))
+        out = self.beta[-1] * np.ones_like(v)            # Horner
+        for c in self.beta[-2::-1]:
+            out = out * v + c
+        return out
 
     def met_of(self, tau: float | np.ndarray):
         """MET of the sampling instant of the message(s) with unwrapped IMU time tau."""
@@ -357,14 +374,17 @@ class WindowBracketFit:
         """Tags trusted (SAMPLE_TAG_VALID): their 1-sigma a second ahead is below TAG_VALID_SIGMA_S
         and the binding constraints span most of a drift period (two bursts). Why both: within
         the first burst the rate is confounded with the delay mean and the Laplace sigma is
-        over-confident (valid tags 50-90 us off at -20 and -80 ppm on sigma alone)."""
+        over-confident (valid tags 50-90 us off at -20 and -80 ppm on sigma alone). Why not a
+        looser bound: the sigma is conservative in some long coasts (13.6 ppm: tags with 8.8 us
+        RMS flagged untrusted) but over-confident in others (-20 ppm, 0.3 ms jitter: 24-33 us
+        errors at 10-20 us sigma; -80 ppm, 0.3 ms: 10-25 us at 8-15 us in the first 1,000 s)."""
         return self.tag_sigma_s < TAG_VALID_SIGMA_S and self._binding_span >= VALID_SPAN_PERIODS * self.drift_period_s
 
     @property
     def rate_error_ppm(self) -> float:
         """IMU clock rate error dtau/dt - 1 at the newest message, ppm (negative: IMU slow)."""
         v = (self._last_u() - self.u_ref) / SCALE_S
-        slope = (self.beta[1] + v * (2.0 * self.beta[2] + 3.0 * self.beta[3] * v)) / SCALE_S
+        slope = float(np.polynomial.polynomial.polyval(v, np.polynomial.polynomial.polyder(self.beta))) / SCALE_S
         return (1.0 / (1.0 + slope) - 1.0) * 1e6
 
     @property

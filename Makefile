@@ -17,6 +17,7 @@ bench:
 	$(PY) bench/fsw_cost.py
 	$(PY) bench/link_throughput.py
 	$(PY) bench/corrector_accuracy.py
+	$(PY) bench/coast_limit.py
 
 # The 290,000 s EA-spin run (profiles/ea_80h.toml) against its first hour: wall time, real-time
 # factor, peak RSS of every process, MCAP bytes per simulated second.

@@ -6,7 +6,8 @@ as the scorer does; `valid` is the share of new-message samples so flagged after
 noisy_bus loses 1 % of the pulls (its dropped + corrupted frames). Also prints ours' CPU cost
 per message and its published drift. `--sweep N` runs profiles/clock_sweep.toml over N seeds
 (from its own), each seed's clock drawn by harness.dispersions.disperse, and prints the drawn
-rate, put jitter, first-pull delay and phase with ours' RMS, max and valid fraction.
+rate, put jitter, first-pull delay and phase with ours' RMS, max and valid fraction, and the RMS of
+every tag after the warm-up, flagged or not (what a flag could hide).
 Usage: python bench/corrector_accuracy.py [--seeds N] [profile names...]
        python bench/corrector_accuracy.py --sweep 20
 """
@@ -38,6 +39,7 @@ def score(profile: Profile, lost: float) -> dict:
     ours' seconds of CPU and last drift."""
     fsws, cpu = {"ours": Ours(), "build4.9": Build49()}, {"ours": 0.0, "build4.9": 0.0}
     errors = {name: [] for name in fsws}
+    every = {name: [] for name in fsws}          # every new message's tag, flagged or not
     new, valid = {name: 0 for name in fsws}, {name: 0 for name in fsws}
     rng, drift, messages = np.random.default_rng(7), float("nan"), 0
     warm_end = profile.run.start_met + profile.scoring.warmup_s
@@ -59,10 +61,13 @@ def score(profile: Profile, lost: float) -> dict:
                     if flags & SAMPLE_NEW:
                         new[name] += 1
                         valid[name] += bool(flags & SAMPLE_TAG_VALID)
+                        if index_of[seq] in truth:
+                            every[name].append(tag - truth[index_of[seq]])
                     if flags & SAMPLE_TAG_VALID and index_of[seq] in truth:
                         errors[name].append(tag - truth[index_of[seq]])
     out = {name: (float(np.sqrt(np.mean(np.square(e)))), float(np.max(np.abs(e)))) if e else (math.nan, math.nan)
            for name, e in errors.items()}
+    out["every"] = {name: float(np.sqrt(np.mean(np.square(e)))) if e else math.nan for name, e in every.items()}
     return {**out, "us_per_msg": {n: 1e6 * c / messages for n, c in cpu.items()}, "drift": drift,
             "valid": {n: valid[n] / new[n] if new[n] else math.nan for n in fsws}}
 
@@ -71,8 +76,8 @@ def sweep(seeds: int, limit_s: float = 10e-6) -> None:
     """clock_sweep over seeds: each seed's draws (disperse), ours' RMS, max and valid fraction."""
     base = load_profile(ROOT / "profiles" / "clock_sweep.toml")
     print(f"{'seed':>4s} {'rate ppm':>9s} {'jitter ms':>9s} {'fpd ms':>7s} {'phase ms':>8s} {'ours RMS':>10s}"
-          f" {'ours max':>10s} {'valid':>6s} {'4.9 RMS':>10s}")
-    worst, passed = 0.0, 0
+          f" {'ours max':>10s} {'valid':>6s} {'all tags':>10s} {'4.9 RMS':>10s}")
+    worst, worst_every, passed = 0.0, 0.0, 0
     for k in range(seeds):
         seed = base.run.seed + k
         dispersed, drawn = disperse(base, seed)
@@ -84,10 +89,11 @@ def sweep(seeds: int, limit_s: float = 10e-6) -> None:
         c, bus = profile.imu_clock, profile.bus
         print(f"{seed:4d} {c.rate_error_ppm:9.2f} {c.put_jitter_s * 1e3:9.3f} {bus.first_pull_delay_s * 1e3:7.3f}"
               f" {c.initial_phase_s * 1e3:8.3f} {o_rms * 1e6:8.2f}us {o_max * 1e6:8.1f}us {r['valid']['ours']:6.3f}"
-              f" {b_rms * 1e6:8.1f}us", flush=True)
+              f" {r['every']['ours'] * 1e6:8.2f}us {b_rms * 1e6:8.1f}us", flush=True)
         worst = max(worst, o_rms if o_rms == o_rms else math.inf)
+        worst_every = max(worst_every, r["every"]["ours"])
         passed += bool(o_rms <= limit_s and r["valid"]["ours"] >= 0.95)
-    print(f"worst ours RMS {worst * 1e6:.2f} us; {passed}/{seeds} seeds within {limit_s * 1e6:.0f} us RMS"
+    print(f"worst ours RMS {worst * 1e6:.2f} us (all tags, flagged or not: {worst_every * 1e6:.2f} us); {passed}/{seeds} seeds within {limit_s * 1e6:.0f} us RMS"
           f" with >= 95 % of tags valid")
 
 

@@ -63,7 +63,7 @@ FLIGHT_PARAMS: dict[str, FlightParam] = {
     # ours: the window-bracket clock fit (fsw_under_test/clock_fit.py FitConfig)
     "latency_s": _fit("s", "IMU latency (imu_latency_s sets it too)"),
     "met_resolution_s": _fit("s", "pull MET quantisation"),
-    "window_s": _fit("s", "window at least this (else 5 drift periods, up to 3,000 s)"),
+    "window_s": _fit("s", "window at least this (else 5 drift periods, up to 6,000 s)"),
     "capacity": _fit("", "ring buffer of binding constraints"),
     "margin_s": _fit("s", "keep a constraint this close"),
     "margin_cap_s": _fit("s", "cap on the 4-sigma margin"),

@@ -161,6 +161,23 @@ def test_state_stays_bounded_over_a_long_run():
     assert abs(fsw.fit.rate_error_ppm + 150.0) < 1.0
 
 
+def test_recentring_keeps_the_clock_polynomial_and_its_rate():
+    """The fit re-expresses delta(v) about the newest data each refit (a Taylor shift of every
+    coefficient): the MET of any IMU time, and the published rate (the derivative), must not
+    move; the rate checked against a central difference of met_of."""
+    fit = WindowBracketFit()
+    fit.anchor, fit._last_tau = (0.0, 1000.0), 900.0
+    fit.beta = np.array([3e-3, 8e-3, -2e-6, 5e-8, -3e-9, 1e-10])[:len(fit.beta)]
+    taus = np.array([0.0, 250.0, 900.0, 1500.0])
+    before, rate = fit.met_of(taus), fit.rate_error_ppm
+    fit._recentre(640.0)
+    np.testing.assert_allclose(fit.met_of(taus), before, rtol=0, atol=1e-12)
+    assert fit.rate_error_ppm == pytest.approx(rate, abs=1e-9)
+    h = 1.0
+    dt_dtau = (fit.met_of(900.0 + h) - fit.met_of(900.0 - h)) / (2 * h)
+    assert fit.rate_error_ppm == pytest.approx((1.0 / dt_dtau - 1.0) * 1e6, abs=1e-4)
+
+
 def test_fit_is_uncalibrated_until_it_has_seen_a_burst():
     fit = WindowBracketFit()
     for second in range(2):                          # 2 s of clean windows, no burst

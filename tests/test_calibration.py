@@ -116,7 +116,7 @@ def test_the_ground_tool_imports_no_fsw_and_no_dynamics():
 
 
 @pytest.fixture(scope="module")
-def table5_start(tmp_path_factory) -> Path:
+def table4_calibration(tmp_path_factory) -> Path:
     """The Table 4 profile (3,370 s: AST1 alone, AST2 alone, both), build49, serial: the run and its
     calibration. (The first 575 s of Table 5, X and Z turns only, are not enough: build49's tags still
     converging there, errors of ms, pull the weak asymmetry/bias combination 6 sigma off.)"""
@@ -127,35 +127,35 @@ def table5_start(tmp_path_factory) -> Path:
     return out
 
 
-def test_calibrate_writes_estimates_within_their_sigma_of_the_emulators_truth(table5_start):
+def test_calibrate_writes_estimates_within_their_sigma_of_the_emulators_truth(table4_calibration):
     import json
-    cal = json.loads((table5_start / "cal/calibration.json").read_text())
+    cal = json.loads((table4_calibration / "cal/calibration.json").read_text())
     rows = {r["name"]: r for r in cal["parameters"]}
     assert all(r["observed"] for r in rows.values())
     z = np.array([(r["estimate"] - r["truth"]) / r["sigma"] for r in rows.values()])
     assert np.all(np.abs(z) < 4.0), {n: round(float(v), 2) for n, v in zip(rows, z)}
     assert np.sum(z ** 2) < 24 * 2.0                        # chi-square, 24 dof (measured 30.1)
     assert rows["tracker_offset"]["estimate"] == pytest.approx(0.1, abs=0.002)
-    text = (table5_start / "cal/report.html").read_text()
+    text = (table4_calibration / "cal/report.html").read_text()
     assert "AST1 is the fiducial" in text and "du_A" in text
 
 
-def test_fsw_params_toml_is_a_profile_block_with_the_calibration(table5_start):
+def test_fsw_params_toml_is_a_profile_block_with_the_calibration(table4_calibration):
     import json
-    block = tomllib.loads((table5_start / "cal/fsw_params.toml").read_text())["fsw_params"]
-    cal = {r["name"]: r["estimate"] for r in json.loads((table5_start / "cal/calibration.json").read_text())["parameters"]}
+    block = tomllib.loads((table4_calibration / "cal/fsw_params.toml").read_text())["fsw_params"]
+    cal = {r["name"]: r["estimate"] for r in json.loads((table4_calibration / "cal/calibration.json").read_text())["parameters"]}
     assert block["gyro_misalignment_arcsec"][:2] == pytest.approx([cal["du_A"], cal["dv_A"]], abs=0.01)
     assert block["trk_latency_s"] == pytest.approx(cal["tracker_offset"], abs=1e-6)
     from harness.profile import parse_profile
     profile_text = (ROOT / "profiles/ea_spin.toml").read_text()
-    profile = parse_profile(profile_text.split("[fsw_params]")[0] + (table5_start / "cal/fsw_params.toml").read_text())
+    profile = parse_profile(profile_text.split("[fsw_params]")[0] + (table4_calibration / "cal/fsw_params.toml").read_text())
     assert profile.fsw_params["gyro_scale_factor_ppm"] == block["gyro_scale_factor_ppm"]
 
 
-def test_build47s_pull_tags_shift_the_offset_and_corrupt_the_calibration(table5_start):
+def test_build47s_pull_tags_shift_the_offset_and_corrupt_the_calibration(table4_calibration):
     import json
-    good = json.loads((table5_start / "cal/calibration.json").read_text())
-    pulled = calibrate(table5_start / "run/run.mcap", "pull")
+    good = json.loads((table4_calibration / "cal/calibration.json").read_text())
+    pulled = calibrate(table4_calibration / "run/run.mcap", "pull")
     # the MET of the pull is late by the latency, the put delay and 0-10 ms of pull phase
     offset = {r["name"]: r["estimate"] for r in good["parameters"]}["tracker_offset"]
     assert 0.002 < offset - pulled.value("tracker_offset") < 0.008
@@ -242,13 +242,13 @@ def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offs
         assert f"{sync.offset_s * 1e3:.1f} +/- {sync.sigma_s * 1e3:.1f}" in table
 
 
-def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(table5_start, tmp_path):
+def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(table4_calibration, tmp_path):
     """Issue 9 item 7, the loop closed: ea_spin (the second 15 min of 30 scored) with the Table 4
     calibration's fsw_params.toml in place of the profile's [fsw_params] (the true values)."""
     import json
     text = (ROOT / "profiles/ea_spin.toml").read_text().replace("warmup_s = 3600.0", "warmup_s = 900.0")
     head, rest = text.split("[fsw_params]")
-    block = (table5_start / "cal/fsw_params.toml").read_text()
+    block = (table4_calibration / "cal/fsw_params.toml").read_text()
     profiles = {"true": text, "calibrated": head + block + rest[rest.index("[[criteria]]"):]}
     metrics = {}
     for name, body in profiles.items():

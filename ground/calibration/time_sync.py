@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ground.calibration.model import N_PARAMS, gyro_axes
+from ground.calibration.model import ARCSEC, N_PARAMS, gyro_axes
 from ground.telemetry import CalibrationData
 from icd.geometry import TRACKER_ALIGNMENTS
 
@@ -33,7 +33,6 @@ GRID_STEP_S = 0.005
 PARABOLA_LEVEL = 9.0             # chi2 above the minimum: the 3-sigma interval the parabola spans
 MAX_PAIR_GAP_S = 0.15           # two 10 Hz measurements with none lost between them
 MIN_PAIRS = 100
-ARCSEC = np.pi / 648000.0
 # 1-sigma of the gyro terms profiled out: M 2 % (misalignments up to ~1,500 arcsec, AST2's included,
 # scale factors of hundreds of ppm), b 10 deg/h
 PRIOR_INFORMATION = np.tile([0.02 ** -2] * 3 + [(np.radians(10.0) / 3600.0) ** -2], 3)   # per body axis: M row, b

@@ -36,12 +36,13 @@ def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:
 
 
 class RunAnalysis:
-    def __init__(self, setup: ScoringSetup, span_s: float, out_dir: Path) -> None:
+    def __init__(self, setup: ScoringSetup, span_s: float, out_dir: Path, figures: bool = True) -> None:
+        """figures False: report.html without plots (their envelopes not even kept)."""
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.scorer = Scorer(setup)
         self.figures = FigureData(setup.start_met, span_s, self.scorer.t0, setup.start_met + self.scorer.attitude_warmup_s,
-                                  self.scorer.timeline)
+                                  self.scorer.timeline) if figures else None
         self.series = SeriesWriter(self.out / SERIES_FILE)
         self._batch: list[SecondRecord] = []
 
@@ -54,14 +55,16 @@ class RunAnalysis:
         if self._batch:
             batch, self._batch = RecordBatch(self._batch), []
             derived = self.scorer.add(batch)
-            self.figures.add(batch, derived)
+            if self.figures is not None:
+                self.figures.add(batch, derived)
             self.series.add(derived.attitude)
 
     def finish(self, events: list[Event], rec: RecordingInfo) -> tuple[Summary, dict[str, Path]]:
         self._process()
         self.series.close()
         summary = self.scorer.summary(events, rec.complete)
-        self.figures.rate_floor = summary.metrics.get("rate_noise_floor_deg_s")
+        if self.figures is not None:
+            self.figures.rate_floor = summary.metrics.get("rate_noise_floor_deg_s")
         paths = write_reports(rec, summary, self.figures, self.out)
         if self.series.rows:
             paths["attitude_series"] = self.series.path
@@ -79,7 +82,7 @@ def score_recording(mcap_path: Path, setup: ScoringSetup) -> Summary:
     return scorer.summary(reader.events, reader.complete)
 
 
-def analyse_recording(mcap_path: Path, out_dir: Path) -> tuple[Summary, dict[str, Path]]:
+def analyse_recording(mcap_path: Path, out_dir: Path, figures: bool = True) -> tuple[Summary, dict[str, Path]]:
     """`hil report`: score a recorded run again from its MCAP alone (profile from the metadata)."""
     reader = RunReader(mcap_path)
     meta = reader.read_metadata()
@@ -87,7 +90,7 @@ def analyse_recording(mcap_path: Path, out_dir: Path) -> tuple[Summary, dict[str
         raise ProfileError(f"{mcap_path}: no profile in the recording's metadata")
     profile = parse_profile(meta["profile_text"], meta.get("profile_path", str(mcap_path)))
     span = float(meta.get("duration_s") or profile.run.duration_s)
-    analysis = RunAnalysis(scoring_setup(profile, meta), span, out_dir)
+    analysis = RunAnalysis(scoring_setup(profile, meta), span, out_dir, figures)
     for record in reader.records():
         analysis.add(record)
     info = RecordingInfo(str(mcap_path), reader.metadata, reader.versions, reader.complete)

@@ -58,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     p = command("report", "score a recorded run again (its profile is in the recording)")
     p.add_argument("mcap", type=Path, help="the run's run.mcap")
     p.add_argument("--out", type=Path, required=True, help="folder for summary.json, junit.xml, report.html")
+    p.add_argument("--no-figures", action="store_true", help="report.html without plots")
     v = command("recover", "finish a recording cut short (harness killed) so standard readers open it")
     v.add_argument("mcap", type=Path, help="the unfinished run.mcap")
     v.add_argument("--out", type=Path, help="the finished copy (default RUN.recovered.mcap beside it)")
@@ -103,6 +104,7 @@ def _replay_parser(command) -> None:
     _fsw_arguments(y)
     y.add_argument("--out", type=Path, required=True, help="output folder")
     y.add_argument("--no-progress", action="store_true", help="no progress bar")
+    y.add_argument("--no-figures", action="store_true", help="report.html without plots")
 
 
 def _montecarlo_parser(command) -> None:
@@ -141,6 +143,8 @@ def _run_arguments(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--can-interface", help="python-can interface (overrides CAN_INTERFACE/config)")
     p.add_argument("--can-channel", help="python-can channel (overrides CAN_CHANNEL/config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true",
+                   help="report.html without plots (a few seconds less per run; metrics and verdicts unchanged)")
 
 
 def _version() -> str:
@@ -258,7 +262,7 @@ def _run(args: argparse.Namespace, argv: list[str]) -> int:
         fsw=args.fsw_cmd or args.fsw, link=args.link, framing=_framing(args), clock=args.clock,
         seed=args.seed, duration=args.duration, out_dir=out_dir,
         serial_url=args.serial_url, fsw_serial_url=args.fsw_serial_url, can_interface=args.can_interface,
-        can_channel=args.can_channel, progress=not args.no_progress, tap=args.tap)
+        can_channel=args.can_channel, progress=not args.no_progress, tap=args.tap, figures=not args.no_figures)
     try:
         result = run(profile, options)
     except ValueError as err:             # includes icd.transport.LinkConfigError
@@ -318,7 +322,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
         profile_path=args.profile, out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
         fsw=args.fsw, fsw_cmd=args.fsw_cmd, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs,
         link=args.link, classic_can=args.classic_can, clock=args.clock, duration=args.duration,
-        progress=not args.no_progress, extra_args=_passed_link_arguments(args), scheduler=args.scheduler)
+        progress=not args.no_progress, extra_args=_passed_link_arguments(args), scheduler=args.scheduler,
+        figures=not args.no_figures)
     from harness.campaign import CampaignError
     try:
         ensemble, outputs = montecarlo(profile, options)
@@ -388,7 +393,8 @@ def _replay(args: argparse.Namespace, argv: list[str]) -> int:
         return code
     from harness.replay import ReplayError, replay
     try:
-        result = replay(args.mcap, args.fsw_cmd or args.fsw, args.out, progress=not args.no_progress)
+        result = replay(args.mcap, args.fsw_cmd or args.fsw, args.out, progress=not args.no_progress,
+                        figures=not args.no_figures)
     except (ProfileError, ReplayError) as err:
         print(f"hil: cannot replay {args.mcap}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -401,7 +407,7 @@ def _replay(args: argparse.Namespace, argv: list[str]) -> int:
 def _report(args: argparse.Namespace) -> int:
     from harness.runner import rescore
     try:
-        result = rescore(args.mcap, args.out)
+        result = rescore(args.mcap, args.out, figures=not args.no_figures)
     except ProfileError as err:
         print(f"hil: bad profile in {args.mcap}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -50,6 +50,7 @@ class MonteCarloOptions:
     progress: bool = True
     extra_args: list[str] = field(default_factory=list)
     scheduler: str | None = None       # a Dask scheduler address; None: an embedded LocalCluster
+    figures: bool = True               # False: the seeds' report.html without plots (the ensemble's keeps its own)
 
     @property
     def seed_list(self) -> list[int]:
@@ -65,6 +66,8 @@ def run_command(o: MonteCarloOptions, seed: int, out: Path) -> list[str]:
         cmd.append("--classic-can")
     if o.duration is not None:
         cmd += ["--duration", repr(o.duration)]
+    if not o.figures:
+        cmd.append("--no-figures")
     return cmd + list(o.extra_args)
 
 

@@ -63,6 +63,7 @@ class RunOptions:
     ready_timeout_s: float = 30.0
     window: int | None = None          # frames in flight (virtual clock); None: per link
     tap: Path | None = None            # CAN: every frame also written live by can.Logger (harness.tap)
+    figures: bool = True               # False: report.html without plots (campaigns, CI; ~3 s a run saved)
 
     def __post_init__(self) -> None:
         self.link = _enum(Link, "link", self.link)

@@ -165,9 +165,10 @@ def _split(down: Frames, kind: str, pull_met: np.ndarray, where: str) -> tuple[l
     return groups, after
 
 
-def replay(mcap: str | Path, fsw: str, out_dir: str | Path, progress: bool = True) -> RunResult:
+def replay(mcap: str | Path, fsw: str, out_dir: str | Path, progress: bool = True, figures: bool = True) -> RunResult:
     """Play mcap's downlink into fsw (a name or a command line) over the recording's link framing."""
     source = RecordedDownlink(mcap)
     options = RunOptions(fsw=fsw, link="serial" if source.kind == "serial" else "can", framing=source.kind,
-                         seed=source.seed, duration=source.duration, out_dir=Path(out_dir), progress=progress)
+                         seed=source.seed, duration=source.duration, out_dir=Path(out_dir), progress=progress,
+                         figures=figures)
     return run(source.nominal, options, source)

@@ -141,7 +141,7 @@ def run(profile: Profile, options: RunOptions, source: FrameSource | None = None
         metadata = run_metadata(profile, options, seed, duration, link, argv)
         metadata["run"].update(source.metadata if source is not None else {})
         analysis = RunAnalysis(scoring_setup(profile, {**metadata["run"], "profile_name": profile.run.name}),
-                               duration, out)
+                               duration, out, options.figures)
         recorder = RunRecorder(out / "run.mcap", metadata)
     except BaseException:
         link.close()
@@ -210,7 +210,7 @@ def _result(summary: Summary, out: Path, broken: str, outputs: dict[str, Path]) 
     return RunResult(summary, code, out, broken, outputs)
 
 
-def rescore(mcap_path: Path, out_dir: Path) -> RunResult:
+def rescore(mcap_path: Path, out_dir: Path, figures: bool = True) -> RunResult:
     """Score a recorded run again from its MCAP alone (profile text from the metadata)."""
-    summary, outputs = analyse_recording(Path(mcap_path), Path(out_dir))
+    summary, outputs = analyse_recording(Path(mcap_path), Path(out_dir), figures)
     return _result(summary, Path(out_dir), "", outputs)

@@ -20,7 +20,7 @@ SECONDS = 500.0
 @pytest.fixture(scope="module")
 def build49_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("api49")
-    return harness.run("paper_burst", fsw="build49", duration=SECONDS, out_dir=out, progress=False)
+    return harness.run("paper_burst", fsw="build49", duration=SECONDS, out_dir=out, progress=False, figures=False)
 
 
 def test_a_shipped_profile_runs_by_name_with_a_typed_result(build49_run):
@@ -33,7 +33,8 @@ def test_a_shipped_profile_runs_by_name_with_a_typed_result(build49_run):
 
 
 def test_a_failing_fsw_names_its_failing_criteria(tmp_path):
-    result = harness.run("paper_burst", fsw="build47", duration=SECONDS, out_dir=tmp_path, progress=False)
+    result = harness.run("paper_burst", fsw="build47", duration=SECONDS, out_dir=tmp_path, progress=False,
+                         figures=False)
     assert result.exit_code == 1 and not result.passed and not result.broken
     failed = {c.name for c in result.failed_criteria}
     assert any("1 ms RMS" in name for name in failed)               # Build 4.7 tags at the pull
@@ -93,7 +94,8 @@ def test_can_runs_from_the_api_in_a_private_namespace_of_their_own(tmp_path, fra
     """The caller stays on its own network; the run's bus carried the framing asked for."""
     own_namespace = os.readlink("/proc/self/ns/net")
     short = harness.load_profile("paper_burst").model_copy(update={"criteria": ()})   # 6 s: inside the warm-up
-    result = harness.run(short, link="can", framing=framing, duration=6.0, out_dir=tmp_path, progress=False)
+    result = harness.run(short, link="can", framing=framing, duration=6.0, out_dir=tmp_path, progress=False,
+                         figures=False)
     assert os.readlink("/proc/self/ns/net") == own_namespace
     assert not result.broken, result.broken_detail
     assert result.summary.link == framing

@@ -17,7 +17,7 @@ ROOT = Path(__file__).parent.parent
 
 def run_profile(name: str, out: Path, fsw: str = "build49") -> tuple[int, dict]:
     done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(ROOT / "profiles" / f"{name}.toml"),
-                           "--fsw", fsw, "--out", str(out), "--no-progress"],
+                           "--fsw", fsw, "--out", str(out), "--no-progress", "--no-figures"],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     return done.returncode, json.loads((out / "summary.json").read_text())["metrics"]
 
@@ -84,7 +84,8 @@ def test_monte_carlo_ensemble_nees_inside_its_interval_for_build49(tmp_path):
     assert "duration_s = 600.0" in short.read_text() and "warmup_s = 200.0" in short.read_text()
     out = tmp_path / "mc"
     subprocess.run([sys.executable, "-m", "harness.cli", "montecarlo", str(short), "--fsw", "build49", "--seeds", "6",
-                    "--jobs", "2", "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True, timeout=900)
+                    "--jobs", "2", "--out", str(out), "--no-progress", "--no-figures"], cwd=ROOT, capture_output=True,
+                   timeout=900)
     nees = json.loads((out / "ensemble.json").read_text())["consistency"]["nees"]
     assert nees["runs"] == 6 and nees["samples"] >= 6 * 390
     assert nees["run_bound_low"] < nees["mean"] < nees["run_bound_high"], nees["run_means"]

@@ -122,7 +122,7 @@ def table4_calibration(tmp_path_factory) -> Path:
     converging there, errors of ms, pull the weak asymmetry/bias combination 6 sigma off.)"""
     out = tmp_path_factory.mktemp("cal4")
     assert hil(["run", str(ROOT / "profiles/calibration_2004.toml"), "--fsw", "build49",
-                "--out", str(out / "run"), "--no-progress"]) in (0, 1)
+                "--out", str(out / "run"), "--no-progress", "--no-figures"]) in (0, 1)
     assert hil(["calibrate", str(out / "run/run.mcap"), "--out", str(out / "cal")]) == 0
     return out
 
@@ -170,7 +170,8 @@ def test_a_recording_without_tracker_data_is_refused_naming_the_file(tmp_path):
     text = (ROOT / "profiles/calibration_2005.toml").read_text()
     profile.write_text(text.replace("[trackers.ast2]\nenabled = true", "[trackers.ast2]\nenabled = false")
                        + "\n[trackers.ast1]\nenabled = false\n")
-    assert hil(["run", str(profile), "--fsw", "build49", "--duration", "30", "--out", str(out), "--no-progress"]) in (0, 1)
+    assert hil(["run", str(profile), "--fsw", "build49", "--duration", "30", "--out", str(out), "--no-progress",
+                "--no-figures"]) in (0, 1)
     assert hil(["calibrate", str(out / "run.mcap"), "--out", str(tmp_path / "cal")]) == 2
 
 
@@ -214,7 +215,7 @@ def x_turns(tmp_path_factory) -> dict[str, Path]:
         profile = out / f"{name}.toml"
         profile.write_text(text.replace("[motion]\n", motion))
         assert hil(["run", str(profile), "--fsw", "build49", "--duration", "320", "--out", str(out / name),
-                    "--no-progress"]) in (0, 1)
+                    "--no-progress", "--no-figures"]) in (0, 1)
         runs[name] = out / name / "run.mcap"
     return runs
 
@@ -254,7 +255,7 @@ def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(
     for name, body in profiles.items():
         (tmp_path / f"{name}.toml").write_text(body)
         assert hil(["run", str(tmp_path / f"{name}.toml"), "--fsw", "build49", "--duration", "1800",
-                    "--out", str(tmp_path / name), "--no-progress"]) in (0, 1)
+                    "--out", str(tmp_path / name), "--no-progress", "--no-figures"]) in (0, 1)
         metrics[name] = json.loads((tmp_path / name / "summary.json").read_text())["metrics"]
     true, cal = metrics["true"], metrics["calibrated"]
     # measured: bias error max 0.00176 deg/h both, NEES 9.09 vs 9.77, attitude NEES 2.95 vs 3.62

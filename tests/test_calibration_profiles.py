@@ -274,7 +274,7 @@ def test_2005_both_trackers_valid_throughout():
 def test_profile_runs_30_s(tmp_path, path):
     out = tmp_path / "run"
     done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(path), "--fsw", "build49",
-                           "--duration", "30", "--out", str(out), "--no-progress"],
+                           "--duration", "30", "--out", str(out), "--no-progress", "--no-figures"],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert done.returncode in (0, 1), done.stderr
     reader = RunReader(out / "run.mcap")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from harness import campaign
 from harness.campaign import finished, store
 from harness.cli import main
 from harness.ensemble import RunOutcome
@@ -33,7 +34,8 @@ max = 0
 def _campaign(tmp: Path, out: str, *args: str) -> int:
     profile = tmp / "campaign.toml"
     profile.write_text(PROFILE)
-    return main(["montecarlo", str(profile), "--fsw", "build49", "--out", str(tmp / out), "--no-progress", *args])
+    return main(["montecarlo", str(profile), "--fsw", "build49", "--out", str(tmp / out), "--no-progress",
+                 "--no-figures", *args])
 
 
 def _figures(folder: Path) -> dict:
@@ -124,6 +126,7 @@ def test_a_separately_started_cluster_gives_the_embedded_cluster_s_figures(two_s
     assert local["consistency"]["nees"]["runs"] == 2          # the attitude ensemble was formed
 
 
-def test_an_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(campaign, "CONNECT_TIMEOUT_S", 2)     # Dask retries a refused connection until then
     assert _campaign(tmp_path, "mc", "--seeds", "1", "--scheduler", "tcp://127.0.0.1:9") == 2
     assert "cannot reach the Dask scheduler tcp://127.0.0.1:9" in capsys.readouterr().err

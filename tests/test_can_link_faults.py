@@ -38,7 +38,7 @@ drop_probability = 0.02
 def test_classic_can_fsw_counts_corruptions_not_duplicates(tmp_path):
     (tmp_path / "p.toml").write_text(PROFILE)
     cmd = [sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out"),
-           "--no-progress", "--link", "can", "--classic-can", "--fsw", "build49"]
+           "--no-progress", "--no-figures", "--link", "can", "--classic-can", "--fsw", "build49"]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert done.returncode in (0, 1), done.stdout + done.stderr
     data = load(tmp_path / "out" / "run.mcap")

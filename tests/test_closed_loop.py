@@ -37,7 +37,8 @@ EA_DURATION = "740"
 
 def hil(profile: Path, fsw: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict, Path]:
     done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(profile), "--fsw", fsw, "--out", str(out),
-                           "--no-progress", *extra], cwd=ROOT, capture_output=True, text=True, timeout=900)
+                           "--no-progress", "--no-figures", *extra], cwd=ROOT, capture_output=True, text=True,
+                          timeout=900)
     return done, json.loads((out / "summary.json").read_text()), out
 
 
@@ -218,13 +219,15 @@ def test_closed_loop_over_can_gives_the_serial_run_bit_for_bit(tcm_runs, tcm_can
 
 
 def test_closed_loop_realtime_answers_every_cycle_in_time(quiet_host, tmp_path):
-    done, summary, _ = hil(TCM, "build49", tmp_path, "--clock", "realtime", "--duration", "32")
-    assert done.returncode in (0, 1), done.stdout + done.stderr     # 32 s: no burn to score yet
+    profile = tmp_path / "tcm.toml"                                # scored from 1 s: 3 of its 4 s
+    profile.write_text(TCM.read_text().replace("warmup_s = 30.0", "warmup_s = 1.0"))
+    done, summary, _ = hil(profile, "build49", tmp_path, "--clock", "realtime", "--duration", "4")
+    assert done.returncode in (0, 1), done.stdout + done.stderr     # 4 s: no burn to score yet
     run = load(tmp_path / "run.mcap")
     stopped = [e for e in run.events if e.kind == "stopped"][-1]
     assert stopped.details["late_commands"] <= 2                    # a host stall may cost a cycle
     assert summary["metrics"]["wheel_commands_missing"] == 0
-    assert summary["metrics"]["control_cycles"] == 2 * 50
+    assert summary["metrics"]["control_cycles"] == 3 * 50
     lag = np.concatenate([r.pacing["wall_lag"] for r in run.batch.records if len(r.pacing)])
     assert np.nanmedian(lag) < 1e-3
 
@@ -241,7 +244,7 @@ def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_com
     """The C example answers SYNC only: the harness waits for WHEEL_CMD, then ends the run (exit 3)."""
     subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "c_fsw"), f"O={tmp_path}", "CC=gcc"], check=True)
     result = run(load_profile(TCM), RunOptions(fsw=str(tmp_path / "minimal_fsw"), out_dir=tmp_path / "run",
-                                               progress=False, ack_timeout_s=2.0))
+                                               progress=False, figures=False, ack_timeout_s=2.0))
     assert result.exit_code == 3 and "WHEEL_CMD(10000, cycle 0)" in result.broken_detail, result.broken_detail
 
 

@@ -109,7 +109,8 @@ def _expected(mcap: Path, kind: str) -> Expected:
 
 
 def _serial_run(out: Path) -> Path:
-    result = run(parse_profile(PROFILE, "export.toml"), RunOptions(fsw="build49", out_dir=out, progress=False))
+    result = run(parse_profile(PROFILE, "export.toml"),
+                 RunOptions(fsw="build49", out_dir=out, progress=False, figures=False))
     assert result.exit_code == 0, result.broken_detail
     return out / "run.mcap"
 
@@ -117,7 +118,7 @@ def _serial_run(out: Path) -> Path:
 def _can_run(tmp: Path, fd: bool) -> Path:
     (tmp / "p.toml").write_text(PROFILE)
     cmd = [sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), "--out", str(tmp / "out"), "--link", "can",
-           "--no-progress"] + ([] if fd else ["--classic-can"])
+           "--no-progress", "--no-figures"] + ([] if fd else ["--classic-can"])
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
     return tmp / "out" / "run.mcap"

@@ -206,7 +206,7 @@ def test_fault_is_detected_and_named_with_the_promised_exit(tmp_path, name):
         script.write_text(MISBEHAVING)
         fsw = f"{shlex.quote(sys.executable)} {shlex.quote(str(script))} {fsw}"
     result = run(parse_profile(case.toml, f"{name}.toml"),
-                 RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, ack_timeout_s=case.ack_timeout_s))
+                 RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ack_timeout_s=case.ack_timeout_s))
     summary_text = (tmp_path / "summary.json").read_text()
     summary, report = json.loads(summary_text), (tmp_path / "report.html").read_text()
     assert result.exit_code == case.exit_code, (result.broken_detail, summary["criteria"])

@@ -36,7 +36,8 @@ def _running_with(marker: str) -> list[int]:
 def test_children_of_the_fsw_do_not_outlive_the_run(tmp_path, tail, broken):
     marker = f"137.{os.getpid()}{len(tail)}"
     fsw = f"sh -c 'sleep {marker} & {tail}'"
-    result = run(parse_profile(PROFILE), RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, ready_timeout_s=5))
+    options = RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ready_timeout_s=5)
+    result = run(parse_profile(PROFILE), options)
     assert bool(result.broken_detail) == broken, result.broken_detail
     assert _running_with(f"sleep {marker}") == []
 
@@ -56,7 +57,8 @@ def test_a_babbling_fsw_is_cut_off_with_bounded_memory_and_disk(tmp_path, kind):
                       f"while True:\n    port.write({BABBLERS[kind]})\n")
     fsw = f"{sys.executable} {script} {{serial_url}}"
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    result = run(parse_profile(PROFILE), RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, ready_timeout_s=20))
+    options = RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ready_timeout_s=20)
+    result = run(parse_profile(PROFILE), options)
     assert result.broken_detail.startswith("the FSW sent over"), result.broken_detail
     assert result.summary.broken.startswith("fsw_babbling")
     size = (tmp_path / "run.mcap").stat().st_size

@@ -112,7 +112,7 @@ def _cli(out: Path, profile: str, *args: str) -> subprocess.CompletedProcess:
     out.mkdir(parents=True, exist_ok=True)
     (out / "p.toml").write_text(profile)
     cmd = [sys.executable, "-m", "harness.cli", "run", str(out / "p.toml"), "--fsw", "build49", "--out",
-           str(out / "out"), "--no-progress", *args]
+           str(out / "out"), "--no-progress", "--no-figures", *args]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
 
 

@@ -237,7 +237,7 @@ def test_hil_montecarlo_three_seeds_end_to_end(tmp_path, capsys):
     profile.write_text(SHORT)
     out = tmp_path / "mc"
     code = main(["montecarlo", str(profile), "--fsw", "build49", "--seeds", "3", "--first-seed", "5",
-                 "--jobs", "2", "--out", str(out), "--no-progress"])
+                 "--jobs", "2", "--out", str(out), "--no-progress", "--no-figures"])
     ensemble = json.loads((out / "ensemble.json").read_text())
     assert [r["seed"] for r in ensemble["runs"]] == [5, 6, 7]
     assert (out / "profile.toml").read_text() == SHORT        # the copy every run read
@@ -256,7 +256,7 @@ def test_hil_montecarlo_broken_run_exits_3_and_bad_args_2(tmp_path):
     profile.write_text(SHORT)
     out = tmp_path / "mc"
     assert main(["montecarlo", str(profile), "--fsw-cmd", "false", "--seeds", "1", "--out", str(out),
-                 "--no-progress"]) == 3
+                 "--no-progress", "--no-figures"]) == 3
     assert json.loads((out / "ensemble.json").read_text())["runs"][0]["broken"] is True
     assert main(["montecarlo", str(profile), "--fsw", "build99", "--seeds", "2"]) == 2
     with pytest.raises(SystemExit) as err:

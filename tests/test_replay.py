@@ -85,7 +85,7 @@ def _frames(mcap: Path, direction: str) -> Frames:
 
 
 def _direct(out: Path, fsw: str) -> Path:
-    result = run(parse_profile(PROFILE, "replay.toml"), RunOptions(fsw=fsw, out_dir=out, progress=False))
+    result = run(parse_profile(PROFILE, "replay.toml"), RunOptions(fsw=fsw, out_dir=out, progress=False, figures=False))
     assert result.exit_code in (0, 1), result.broken_detail
     return out
 
@@ -101,7 +101,7 @@ def original(tmp_path_factory) -> Path:
 
 def test_replay_into_build49_reproduces_its_metrics_and_bytes(original, tmp_path, capsys):
     mcap = str(original / "run.mcap")
-    assert main(["replay", mcap, "--fsw", "build49", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert main(["replay", mcap, "--fsw", "build49", "--out", str(tmp_path), "--no-progress", "--no-figures"]) == 0
     assert "PASSED every criterion" in capsys.readouterr().out
     for name in ("run.mcap", "summary.json", "junit.xml", "report.html"):
         assert (tmp_path / name).is_file(), name
@@ -126,7 +126,7 @@ def test_replay_into_build49_reproduces_its_metrics_and_bytes(original, tmp_path
 def test_replay_into_build47_shows_its_defects(original, tmp_path, capsys):
     """build47 fed build49's recording scores as build47 run on the profile itself, and fails."""
     mcap = str(original / "run.mcap")
-    code = main(["replay", mcap, "--fsw", "build47", "--out", str(tmp_path / "r"), "--no-progress"])
+    code = main(["replay", mcap, "--fsw", "build47", "--out", str(tmp_path / "r"), "--no-progress", "--no-figures"])
     said = capsys.readouterr().out
     assert code == 1 and "FAILED" in said
     direct = _direct(tmp_path / "d", "build47")
@@ -137,7 +137,7 @@ def test_replay_into_build47_shows_its_defects(original, tmp_path, capsys):
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "harness.cli", *args, "--no-progress"]
+    cmd = [sys.executable, "-m", "harness.cli", *args, "--no-progress", "--no-figures"]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
 
 
@@ -200,5 +200,5 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys, original):
 def test_fsw_that_crashes_breaks_the_replay(original, tmp_path, capsys):
     crash = f"{shlex.quote(sys.executable)} -c 'import sys; sys.exit(4)'"
     mcap = str(original / "run.mcap")
-    assert main(["replay", mcap, "--fsw-cmd", crash, "--out", str(tmp_path), "--no-progress"]) == 3
+    assert main(["replay", mcap, "--fsw-cmd", crash, "--out", str(tmp_path), "--no-progress", "--no-figures"]) == 3
     assert "run broke" in capsys.readouterr().out

@@ -70,7 +70,7 @@ needs_unshare = pytest.mark.skipif(not netns.unshare_available(), reason="unshar
 
 
 def _run(tmp: Path, toml: str = PROFILE_TOML, **options) -> tuple:
-    opts = dict(fsw="build49", out_dir=tmp, progress=False) | options
+    opts = dict(fsw="build49", out_dir=tmp, progress=False, figures=False) | options
     result = run(parse_profile(toml, "test.toml"), RunOptions(**opts))
     return result, load(tmp / "run.mcap")
 
@@ -78,7 +78,7 @@ def _run(tmp: Path, toml: str = PROFILE_TOML, **options) -> tuple:
 def _cli(tmp: Path, *args: str, toml: str = PROFILE_TOML) -> subprocess.CompletedProcess:
     (tmp / "p.toml").write_text(toml)
     cmd = [sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), "--out", str(tmp / "out"),
-           "--no-progress", *args]
+           "--no-progress", "--no-figures", *args]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
 
 
@@ -215,7 +215,8 @@ def _realtime_hil(tmp: Path, *args: str, wait_s: float = 20.0, **popen) -> subpr
     """`hil run` of PROFILE_TOML, 60 s in real time, into tmp; returned once its FSW has started."""
     (tmp / "p.toml").write_text(PROFILE_TOML)
     proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(tmp / "p.toml"), *args, "--clock",
-                             "realtime", "--duration", "60", "--out", str(tmp), "--no-progress"], cwd=ROOT, **popen)
+                             "realtime", "--duration", "60", "--out", str(tmp), "--no-progress", "--no-figures"],
+                            cwd=ROOT, **popen)
     deadline = time.monotonic() + wait_s
     while not (tmp / "fsw.stderr.log").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -395,7 +396,8 @@ def test_tap_writes_every_bus_frame_through_python_can(tmp_path, name, fd):
     (tmp_path / "p.toml").write_text(PROFILE_TOML)
     args = ["--link", "can", "--duration", "5", "--tap", str(tmp_path / name)] + ([] if fd else ["--classic-can"])
     done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(tmp_path / "p.toml"), *args,
-                           "--out", str(tmp_path / "o"), "--no-progress"], cwd=ROOT, capture_output=True, text=True)
+                           "--out", str(tmp_path / "o"), "--no-progress", "--no-figures"], cwd=ROOT, capture_output=True,
+                          text=True)
     assert done.returncode in (0, 1), done.stdout + done.stderr
     tapped = list(can.LogReader(str(tmp_path / name)))
     data = load(tmp_path / "o" / "run.mcap")

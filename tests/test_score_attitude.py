@@ -1,12 +1,16 @@
 """Attitude scoring against synthetic runs with closed-form values (tests/synthetic_attitude.py)."""
 from __future__ import annotations
 
+import json
+from html import escape
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
 
 from harness.analysis import analyse_recording
 from harness.profile import Criterion
+from harness.report.html import bias_verdict
 from harness.scoring.consistency import autocorrelation_time, chi2_mean_interval, mean_test
 from synthetic_attitude import ARCSEC, START, AttitudeRun, record_attitude
 from synthetic_runs import Synthetic, record, score
@@ -175,6 +179,22 @@ def test_report_embeds_attitude_figures_and_saves_the_series(tmp_path):
     record(plain, Synthetic(seconds=3))
     _, plain_paths = analyse_recording(plain, tmp_path / "plain")
     assert "Attitude filter" not in plain_paths["report"].read_text() and "attitude_series" not in plain_paths
+
+
+def test_a_report_without_figures_keeps_every_section_metric_and_verdict(tmp_path):
+    """--no-figures: no image, the same summary.json (its wall time aside), the attitude section's
+    verdict and table still there, and a line saying the plots were not drawn."""
+    path = tmp_path / "att.mcap"
+    record_attitude(path, AttitudeRun(seconds=30, bias_error=np.full((30, 3), 2 * SIGMA_BIAS)))
+    drawn, drawn_paths = analyse_recording(path, tmp_path / "drawn")
+    bare, bare_paths = analyse_recording(path, tmp_path / "bare", figures=False)
+    html = bare_paths["report"].read_text()
+    assert "data:image/png" not in html and html.count("Not drawn: the run was asked for no figures") == 2
+    assert "<h2>Attitude filter</h2>" in html and escape(bias_verdict(bare.metrics)) in html
+    assert "<h2>Closed loop</h2>" not in html                 # an open-loop run has no control section
+    same = lambda p: {k: v for k, v in json.loads(p.read_text()).items() if k != "wall_seconds"}  # noqa: E731
+    assert same(bare_paths["summary"]) == same(drawn_paths["summary"])
+    assert bare_paths["attitude_series"].read_bytes() == drawn_paths["attitude_series"].read_bytes()
 
 
 def test_seconds_without_a_bias_estimate_are_left_out(tmp_path):

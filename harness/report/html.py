@@ -50,7 +50,9 @@ def _metadata(rec: "RecordingInfo") -> str:
     return "".join(parts)
 
 
-def _figures(figures: dict[str, bytes]) -> str:
+def _figures(figures: dict[str, bytes] | str) -> str:
+    if isinstance(figures, str):
+        return figures
     return "".join(f"<h3>{escape(name)}</h3><img alt=\"{escape(name)}\" "
                    f"src=\"data:image/png;base64,{base64.b64encode(png).decode()}\">"
                    for name, png in figures.items())
@@ -77,7 +79,8 @@ def bias_verdict(metrics: dict) -> str:
             f"{100 * inside:.0f} % of scored seconds (max error {_fmt(metrics.get('bias_error_max_deg_h'))} deg/h).")
 
 
-def _attitude(summary: Summary, figures: dict[str, bytes] | None) -> str:
+def _attitude(summary: Summary, figures: dict[str, bytes] | None | str) -> str:
+    """figures: the section's plots, None for no section, or the HTML saying they were not drawn."""
     if figures is None:
         return ""
     rows = [(k, summary.metrics.get(k)) for k in ATTITUDE_KEYS]
@@ -92,7 +95,7 @@ CONTROL_KEYS = ("spin_rate_dip_max_deg_s", "spin_rate_trend_deg_s_per_h", "bias_
                 "tcm_dv_fsw_mm_s", "control_cycles", "wheel_commands_missing")
 
 
-def _control(summary: Summary, figures: dict[str, bytes] | None) -> str:
+def _control(summary: Summary, figures: dict[str, bytes] | None | str) -> str:
     if figures is None:
         return ""
     rows = [(k, summary.metrics[k]) for k in CONTROL_KEYS if k in summary.metrics]
@@ -118,7 +121,10 @@ class RecordingInfo:
     complete: bool
 
 
-def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
+NOT_DRAWN = "<p>Not drawn: the run was asked for no figures (<code>--no-figures</code>).</p>"
+
+
+def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes] | None,
                 attitude_figures: dict[str, bytes] | None = None,
                 control_figures: dict[str, bytes] | None = None) -> str:
     verdict = "BROKEN" if summary.broken else ("PASS" if summary.passed else "FAIL")
@@ -132,6 +138,11 @@ def render_html(rec: RecordingInfo, summary: Summary, figures: dict[str, bytes],
                  + "".join(f"<li>{escape(note)}</li>" for note in summary.notes) + "</ul></div>")
     info = (f"<p>{summary.sim_seconds:g} simulated s in {_fmt(summary.wall_seconds)} wall s; "
             f"scored from MET {_fmt(summary.metrics.get('scored_from_met'))}.</p>")
+    if figures is None:                 # not drawn: the sections still there, with words for plots
+        seen = lambda key: summary.metrics.get(key) is not None                    # noqa: E731
+        figures = NOT_DRAWN
+        attitude_figures = NOT_DRAWN if seen("attitude_error_rms_arcsec") else None
+        control_figures = NOT_DRAWN if seen("control_cycles") else None
     figs = _figures(figures) + _attitude(summary, attitude_figures) + _control(summary, control_figures)
     metrics = "<table>" + _rows(sorted(summary.metrics.items())) + "</table>"
     title = escape(f"HIL run {summary.profile} {verdict}")

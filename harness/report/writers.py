@@ -54,12 +54,17 @@ def junit_document(suite_name: str, cases: list[tuple[str, str | None]], propert
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
 
-def write_reports(rec: RecordingInfo, summary: Summary, figures: FigureData, out_dir: str | Path) -> dict[str, Path]:
+def write_reports(rec: RecordingInfo, summary: Summary, figures: FigureData | None,
+                  out_dir: str | Path) -> dict[str, Path]:
+    """figures None: report.html says the plots were not drawn (--no-figures)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"summary": out / "summary.json", "junit": out / "junit.xml", "report": out / "report.html"}
     paths["summary"].write_text(summary_json(summary))
     paths["junit"].write_bytes(junit_xml(summary))
+    if figures is None:
+        paths["report"].write_text(render_html(rec, summary, None))
+        return paths
     att = attitude_figures(figures) if figures.has_attitude else None
     ctl = control_figures(figures) if figures.control.seen else None
     paths["report"].write_text(render_html(rec, summary, all_figures(figures), att, ctl))

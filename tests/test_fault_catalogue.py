@@ -26,6 +26,9 @@ from icd.messages import ATT_STATUS_IMU_ONLY, FswSecond, ImuPull
 from run_tables import Run, load
 
 START = 5000
+# How long the harness waits for an ACK: only the hang and the link loss wait it out. At 1 s a loaded
+# CI host once kept the FSW from an ACK it does send, and the hang named that frame, not ACK(5003).
+ACK_TIMEOUT_S = 4.0
 BASE = f"""
 [run]
 name = "fault-catalogue"
@@ -85,7 +88,6 @@ class Case:
     named: tuple[str, ...]                 # must appear in summary.json and report.html
     check: Callable[[dict, Run], None]     # the fault detected: summary metrics against the recording
     fsw: str = "build49"                   # "crash" / "hang" / "babble": the misbehaving FSW above
-    ack_timeout_s: float = 1.0             # how long the harness waits for an ACK before the link is dead
 
 
 def _fault_frames(data: Run, name: str) -> int:
@@ -187,10 +189,7 @@ CASES = {
     "tracker_invalid": Case(BASE + "[trackers.ast1]\noutages = [[2.0, 6.0]]\n" + ATTITUDE_HOLDS, 0,
                             ("tracker_invalid", "AST1", "attitude_status_seconds"), _check_tracker),
     "fsw_crash": Case(BASE, 3, ("fsw_crash",), _check_broken("fsw_crash"), fsw="crash"),
-    # On a loaded CI host the FSW once took over 1 s to answer a frame it does answer, and the run named
-    # that one: the frame named must be the first the FSW never answers, so its live answers get room.
-    "fsw_hang": Case(BASE, 3, ("link_dead", "ACK(5003)"), _check_broken("link_dead"), fsw="hang",
-                     ack_timeout_s=4.0),
+    "fsw_hang": Case(BASE, 3, ("link_dead", "ACK(5003)"), _check_broken("link_dead"), fsw="hang"),
     "fsw_babble": Case(BASE, 3, ("fsw_babbling",), _check_broken("fsw_babbling"), fsw="babble"),
     "link_loss": Case(BASE + FAULTS_TOML.format("link_loss_at_s = 3.0"), 3, ("link_loss", "link_dead"),
                       _check_link_loss),
@@ -206,7 +205,7 @@ def test_fault_is_detected_and_named_with_the_promised_exit(tmp_path, name):
         script.write_text(MISBEHAVING)
         fsw = f"{shlex.quote(sys.executable)} {shlex.quote(str(script))} {fsw}"
     result = run(parse_profile(case.toml, f"{name}.toml"),
-                 RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ack_timeout_s=case.ack_timeout_s))
+                 RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ack_timeout_s=ACK_TIMEOUT_S))
     summary_text = (tmp_path / "summary.json").read_text()
     summary, report = json.loads(summary_text), (tmp_path / "report.html").read_text()
     assert result.exit_code == case.exit_code, (result.broken_detail, summary["criteria"])

@@ -36,7 +36,8 @@ def _running_with(marker: str) -> list[int]:
 def test_children_of_the_fsw_do_not_outlive_the_run(tmp_path, tail, broken):
     marker = f"137.{os.getpid()}{len(tail)}"
     fsw = f"sh -c 'sleep {marker} & {tail}'"
-    options = RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ready_timeout_s=5)
+    # a wrapper's build49 may start slowly on a loaded host; an FSW that dies is seen at once, not at the timeout
+    options = RunOptions(fsw=fsw, out_dir=tmp_path, progress=False, figures=False, ready_timeout_s=20)
     result = run(parse_profile(PROFILE), options)
     assert bool(result.broken_detail) == broken, result.broken_detail
     assert _running_with(f"sleep {marker}") == []

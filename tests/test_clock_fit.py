@@ -18,6 +18,7 @@ from fsw_under_test.build49 import Build49
 from fsw_under_test.bracket_likelihood import bracket_terms
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
 from fsw_under_test.ours import Ours
+from harness.dispersions import disperse
 from harness.profile import Profile, load_profile, parse_profile
 from harness.scenario import Scenario
 from icd.messages import SAMPLE_TAG_VALID
@@ -230,3 +231,30 @@ def test_most_tags_are_trusted_once_the_window_holds_bursts(corner_run):
     _, scored_from, share = CORNERS[rate]
     late = tags.second >= profile.run.start_met + scored_from
     assert tags.valid[late].mean() >= share, f"{rate} ppm: {tags.valid[late].mean():.2f} of the tags valid"
+
+
+# --- the dispersed sweep (issue 9): the profile's own first seeds, none chosen ---------------
+
+SWEEP_SEEDS = 3       # of profiles/clock_sweep.toml; the bench runs more: bench/corrector_accuracy.py --sweep 20
+
+
+@pytest.fixture(scope="module", params=range(SWEEP_SEEDS))
+def sweep_run(request):
+    """One seed's clock as `hil montecarlo` would draw it (rate, put jitter, first-pull delay, phase)."""
+    base = load_profile(PROFILES / "clock_sweep.toml")
+    seed = base.run.seed + request.param
+    dispersed, _ = disperse(base, seed)
+    profile = dispersed.model_copy(update={"dispersions": None, "run": dispersed.run.model_copy(update={"seed": seed})})
+    (tags,) = run([Ours()], profile, valid_only=False)
+    return seed, profile, tags
+
+
+def test_tags_flagged_valid_are_within_10_us_rms_over_the_dispersed_sweep(sweep_run):
+    """The scorer's figure (flagged tags after the warm-up), with most of the tags flagged: a flag
+    that hid most of them could meet any RMS."""
+    seed, profile, tags = sweep_run
+    scored = tags.second >= profile.run.start_met + profile.scoring.warmup_s
+    flagged = tags.error[scored & tags.valid]
+    rms, share = float(np.sqrt(np.mean(flagged ** 2))), len(flagged) / int(scored.sum())
+    clock = f"seed {seed}, {profile.imu_clock.rate_error_ppm:.1f} ppm"
+    assert rms <= 10e-6 and share >= 0.5, f"{clock}: {rms * 1e6:.2f} us RMS, {share:.2f} of the tags flagged"

@@ -121,6 +121,11 @@ def test_report_rescores_from_the_mcap_alone(failing_run, tmp_path, capsys):
     assert first["metrics"] == second["metrics"]
     for name in ("junit.xml", "report.html"):
         assert (again / name).is_file()
+    bare = tmp_path / "bare"                       # --no-figures: the same verdict, no plots
+    assert main(["report", str(out / "run.mcap"), "--out", str(bare), "--no-figures"]) == code
+    assert json.loads((bare / "summary.json").read_text())["metrics"] == first["metrics"]
+    assert "data:image/png" in (again / "report.html").read_text()
+    assert "data:image/png" not in (bare / "report.html").read_text()
 
 
 def test_report_on_unreadable_file_exits_2(tmp_path, capsys):

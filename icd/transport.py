@@ -27,6 +27,7 @@ from .framing import Frame, Framing, Received, make_framing
 from .messages import DOWNLINK, TRACKER_CAN_IDS, UPLINK, Message
 from .udp_datagram import pack_datagram, unpack_datagram
 from .udp_filter import attach_id_filter
+from .udp_mmsg import BatchSender
 
 READ_BLOCK = 65536          # socket:// reports in_waiting as 0/1: always ask for a large block
 DEFAULT_BAUDRATE = 115_200  # ignored by ptys and sockets; real ports take HIL_SERIAL_BAUD
@@ -269,9 +270,17 @@ class _UdpBulk:
         self.fd = bus.protocol == can.CanProtocol.CAN_FD
         self.kernel_filter = bool(receive_ids) and attach_id_filter(self.sock, receive_ids)
         self.destination = bus._multicast._send_destination       # the group and port the bus sends to
+        self._batch = BatchSender(self.sock, self.destination)
 
     def send(self, can_id: int, data: bytes, is_fd: bool) -> None:
         self.sock.sendto(pack_datagram(can_id, data, is_fd), self.destination)
+
+    def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool) -> None:
+        """In order, in one sendmmsg where the platform has it."""
+        datagrams = [pack_datagram(can_id, data, is_fd) for can_id, data in zip(can_ids, datas)]
+        if not self._batch.send(datagrams):
+            for datagram in datagrams:
+                self.sock.sendto(datagram, self.destination)
 
     def wait(self, timeout: float) -> bool:
         return bool(select.select([self.sock], [], [], max(timeout, 0.0))[0])
@@ -328,6 +337,9 @@ class CanTransport(Transport):
         return self.bus.protocol == can.CanProtocol.CAN_FD
 
     def send_many(self, can_ids: Sequence[int], datas: Sequence[bytes], is_fd: bool = False) -> None:
+        if self._udp is not None and self._pace is None:
+            self._udp.send_many(can_ids, datas, is_fd)
+            return
         if self._udp is not None:
             send = self._udp.send
         else:

@@ -339,6 +339,31 @@ def test_kernel_id_filter_keeps_only_the_given_ids_of_python_can_datagrams():
         tx.close()
 
 
+@pytest.mark.parametrize("family, host", [(socket.AF_INET, "127.0.0.1"), (socket.AF_INET6, "::1")])
+def test_a_sendmmsg_batch_delivers_every_datagram_in_order_byte_for_byte(family, host):
+    """icd.udp_mmsg on loopback UDP: up to 1,500 datagrams of 1-97 bytes (more than a classic-CAN
+    second; as many as the receive buffer holds) in one call arrive as sent; a timeout-mode socket
+    (non-blocking fd, as python-can's) included."""
+    from icd.transport import DATAGRAM_COST
+    from icd.udp_mmsg import BatchSender
+    rx, tx = socket.socket(family, socket.SOCK_DGRAM), socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        rx.bind((host, 0))
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)       # the kernel caps it at rmem_max
+        tx.settimeout(1.0)
+        room = rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // DATAGRAM_COST - 10
+        sent = [os.urandom(1 + k % 97) for k in range(min(1500, room))]
+        sender = BatchSender(tx, rx.getsockname())
+        if not sender.available:
+            pytest.skip("no sendmmsg on this platform (the transport sends one datagram at a time)")
+        assert sender.send(sent) and sender.send([])
+        rx.settimeout(0.5)
+        assert [rx.recv(4096) for _ in sent] == sent
+    finally:
+        rx.close()
+        tx.close()
+
+
 @given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=64), is_fd=st.booleans())
 def test_udp_datagrams_are_python_can_s_own_bytes(can_id, data, is_fd):
     """icd.udp_datagram packs what python-can's udp_multicast pack_message packs for the same frame,

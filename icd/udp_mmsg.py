@@ -8,8 +8,8 @@ sendmmsg is not available (the caller then sends one datagram at a time)."""
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
+import functools
 import select
 import socket
 import struct
@@ -22,18 +22,18 @@ MMSGHDR = np.dtype([("name", "u8"), ("namelen", "u4"), ("pad0", "u4"), ("iov", "
                     ("len", "u4"), ("pad2", "u4")])
 
 
+@functools.cache
 def _sendmmsg():
+    """libc's sendmmsg, from the process's own symbols (no library search), or None."""
+    if ctypes.sizeof(ctypes.c_void_p) != 8 or MMSGHDR.itemsize != 64:
+        return None                      # the layout above is LP64's
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        fn = libc.sendmmsg
+        fn = ctypes.CDLL(None, use_errno=True).sendmmsg
     except (OSError, AttributeError):
         return None
     fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int]
     fn.restype = ctypes.c_int
     return fn
-
-
-_SENDMMSG = _sendmmsg() if ctypes.sizeof(ctypes.c_void_p) == 8 and MMSGHDR.itemsize == 64 else None
 
 
 def sockaddr(family: int, destination: tuple) -> bytes:
@@ -53,7 +53,8 @@ class BatchSender:
         self.sock = sock
         name = sockaddr(sock.family, destination)
         self._name, self._namelen = ctypes.create_string_buffer(name, len(name)), len(name)
-        self.available = _SENDMMSG is not None
+        self._call = _sendmmsg()
+        self.available = self._call is not None
 
     def send(self, datagrams: list[bytes]) -> bool:
         """Every datagram sent, in order (False: sendmmsg unavailable, nothing sent)."""
@@ -72,7 +73,7 @@ class BatchSender:
         hdr["iovlen"] = 1
         sent, fd = 0, self.sock.fileno()
         while sent < len(datagrams):
-            n = _SENDMMSG(fd, hdr.ctypes.data + sent * MMSGHDR.itemsize, len(datagrams) - sent, 0)
+            n = self._call(fd, hdr.ctypes.data + sent * MMSGHDR.itemsize, len(datagrams) - sent, 0)
             if n >= 0:
                 sent += n
                 continue

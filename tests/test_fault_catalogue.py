@@ -26,9 +26,7 @@ from icd.messages import ATT_STATUS_IMU_ONLY, FswSecond, ImuPull
 from run_tables import Run, load
 
 START = 5000
-# How long the harness waits for an ACK: only the hang and the link loss wait it out. At 1 s a loaded
-# CI host once kept the FSW from an ACK it does send, and the hang named that frame, not ACK(5003).
-ACK_TIMEOUT_S = 4.0
+ACK_TIMEOUT_S = 1.0      # how long the harness waits for an ACK (the hang and the link loss wait it out)
 BASE = f"""
 [run]
 name = "fault-catalogue"
@@ -67,8 +65,8 @@ from icd.transport import open_endpoint_from_env
 mode, ep, acked = sys.argv[1], open_endpoint_from_env(), 0
 ep.send(Hello(b"misbehaving")); ep.send(Ack(READY_SECOND))
 while acked < 3:
-    for m in ep.recv(0.5):
-        if isinstance(m, Sync):
+    for m in ep.recv(0.5):               # one read may bring several Syncs: answer the first three only
+        if isinstance(m, Sync) and acked < 3:
             ep.send(FswSecond(m.second, 100, 0, 0, 0, 0, 0, 0, float("nan"), float("nan"))); ep.send(Ack(m.second))
             acked += 1
 if mode == "crash":

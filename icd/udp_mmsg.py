@@ -64,8 +64,9 @@ class BatchSender:
             return True
         lengths = np.fromiter(map(len, datagrams), np.uint64, len(datagrams))
         data = np.frombuffer(b"".join(datagrams), np.uint8)       # read only: sendmmsg only reads it
-        iov = np.empty(len(datagrams), IOVEC)
-        iov["base"] = data.ctypes.data + np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.uint64)
+        iov = np.zeros(len(datagrams), IOVEC)
+        np.cumsum(lengths[:-1], out=iov["base"][1:])              # each datagram's offset in data
+        iov["base"] += data.ctypes.data
         iov["len"] = lengths
         hdr = np.zeros(len(datagrams), MMSGHDR)
         hdr["name"], hdr["namelen"] = ctypes.addressof(self._name), self._namelen

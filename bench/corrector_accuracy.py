@@ -7,7 +7,8 @@ noisy_bus loses 1 % of the pulls (its dropped + corrupted frames). Also prints o
 per message and its published drift. `--sweep N` runs profiles/clock_sweep.toml over N seeds
 (from its own), each seed's clock drawn by harness.dispersions.disperse, and prints the drawn
 rate, put jitter, first-pull delay and phase with ours' RMS, max and valid fraction, and the RMS of
-every tag after the warm-up, flagged or not (what a flag could hide).
+every tag after the warm-up, flagged or not (what a flag could hide); a seed passes as the
+profile's criteria do: both RMS within 10 us and at least half of the tags flagged.
 Usage: python bench/corrector_accuracy.py [--seeds N] [profile names...]
        python bench/corrector_accuracy.py --sweep 20
 """
@@ -72,7 +73,7 @@ def score(profile: Profile, lost: float) -> dict:
             "valid": {n: valid[n] / new[n] if new[n] else math.nan for n in fsws}}
 
 
-def sweep(seeds: int, limit_s: float = 10e-6) -> None:
+def sweep(seeds: int, limit_s: float = 10e-6, min_valid: float = 0.5) -> None:
     """clock_sweep over seeds: each seed's draws (disperse), ours' RMS, max and valid fraction."""
     base = load_profile(ROOT / "profiles" / "clock_sweep.toml")
     print(f"{'seed':>4s} {'rate ppm':>9s} {'jitter ms':>9s} {'fpd ms':>7s} {'phase ms':>8s} {'ours RMS':>10s}"
@@ -92,9 +93,9 @@ def sweep(seeds: int, limit_s: float = 10e-6) -> None:
               f" {r['every']['ours'] * 1e6:8.2f}us {b_rms * 1e6:8.1f}us", flush=True)
         worst = max(worst, o_rms if o_rms == o_rms else math.inf)
         worst_every = max(worst_every, r["every"]["ours"])
-        passed += bool(o_rms <= limit_s and r["valid"]["ours"] >= 0.95)
-    print(f"worst ours RMS {worst * 1e6:.2f} us (all tags, flagged or not: {worst_every * 1e6:.2f} us); {passed}/{seeds} seeds within {limit_s * 1e6:.0f} us RMS"
-          f" with >= 95 % of tags valid")
+        passed += bool(o_rms <= limit_s and r["every"]["ours"] <= limit_s and r["valid"]["ours"] >= min_valid)
+    print(f"worst ours RMS {worst * 1e6:.2f} us (all tags, flagged or not: {worst_every * 1e6:.2f} us); {passed}/{seeds} seeds"
+          f" within {limit_s * 1e6:.0f} us RMS, flagged and every tag, with >= {min_valid:.0%} of the tags valid")
 
 
 def main() -> None:

@@ -48,6 +48,7 @@ METRICS: dict[str, Metric] = {
     "time_tag_error_max_ms": Metric("ms", "largest |time tag error|"),
     "time_tag_samples": Metric("", "time-tagged samples scored"),
     "time_tag_valid_fraction": Metric("", "share of new-message samples whose tag the FSW flagged valid"),
+    "time_tag_error_rms_all_ms": Metric("ms", "RMS time tag error of every new-message sample, flagged valid or not"),
     "rate_error_rms_deg_s": Metric("deg/s", "RMS body-rate error against truth"),
     "rate_error_max_deg_s": Metric("deg/s", "largest body-rate error (the rate spikes)"),
     "rate_noise_floor_deg_s": Metric("deg/s", "rate error a perfect corrector would still see (gyro noise)"),

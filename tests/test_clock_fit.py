@@ -249,12 +249,14 @@ def sweep_run(request):
     return seed, profile, tags
 
 
-def test_tags_flagged_valid_are_within_10_us_rms_over_the_dispersed_sweep(sweep_run):
-    """The scorer's figure (flagged tags after the warm-up), with most of the tags flagged: a flag
-    that hid most of them could meet any RMS."""
+def test_tags_are_within_10_us_rms_over_the_dispersed_sweep_flagged_or_not(sweep_run):
+    """The profile's criteria: the scorer's figure (flagged tags after the warm-up), every tag's
+    (the flag can hide nothing) and at least half of the tags flagged."""
     seed, profile, tags = sweep_run
     scored = tags.second >= profile.run.start_met + profile.scoring.warmup_s
     flagged = tags.error[scored & tags.valid]
     rms, share = float(np.sqrt(np.mean(flagged ** 2))), len(flagged) / int(scored.sum())
+    every = float(np.sqrt(np.mean(tags.error[scored] ** 2)))
     clock = f"seed {seed}, {profile.imu_clock.rate_error_ppm:.1f} ppm"
-    assert rms <= 10e-6 and share >= 0.5, f"{clock}: {rms * 1e6:.2f} us RMS, {share:.2f} of the tags flagged"
+    assert rms <= 10e-6 and every <= 10e-6 and share >= 0.5, \
+        f"{clock}: {rms * 1e6:.2f} us RMS flagged, {every * 1e6:.2f} us every tag, {share:.2f} of the tags flagged"

@@ -33,6 +33,7 @@ def test_time_tag_error_rms_and_max_closed_form(tmp_path):
     assert m["time_tag_samples"] == n
     assert m["time_tag_error_max_ms"] == pytest.approx(1.3, abs=1e-6)
     assert m["time_tag_error_rms_ms"] == pytest.approx(math.sqrt(((n - 1) * 0.3 ** 2 + 1.3 ** 2) / n), abs=1e-6)
+    assert m["time_tag_error_rms_all_ms"] == pytest.approx(m["time_tag_error_rms_ms"], abs=1e-12)   # all flagged valid
 
 
 def test_tags_flagged_not_valid_are_left_out_and_counted_in_the_valid_fraction(tmp_path):
@@ -44,6 +45,8 @@ def test_tags_flagged_not_valid_are_left_out_and_counted_in_the_valid_fraction(t
     assert m["time_tag_samples"] == len(new) - 300
     assert m["time_tag_valid_fraction"] == pytest.approx((len(new) - 300) / len(new), abs=1e-12)
     assert m["time_tag_error_max_ms"] == pytest.approx(0.4, abs=1e-6)   # the untrusted 2 ms never scored
+    # ... but the every-tag RMS sees them: 300 tags 2 ms off, one 0.4 ms, the rest exact
+    assert m["time_tag_error_rms_all_ms"] == pytest.approx(math.sqrt((300 * 2.0 ** 2 + 0.4 ** 2) / len(new)), abs=1e-6)
 
 
 def test_rate_error_one_spike_gives_max_rms_and_one_spike(tmp_path):

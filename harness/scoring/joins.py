@@ -31,6 +31,7 @@ class FrameJoin:
     tag_met: np.ndarray        # pull MET of each scored time tag
     new_met: np.ndarray        # pull MET of every sample of a truly new message, tag valid or not
     tag_error: np.ndarray      # s
+    new_error: np.ndarray      # s, the tag of every sample of new_met, flagged valid or not
     rate_met: np.ndarray
     rate_error: np.ndarray     # (n, 3) deg/s
     pull_met: np.ndarray       # every truth pull of the batch
@@ -81,7 +82,8 @@ class TruthJoiner:
         flags = s["flags"].astype(np.int64)
         known_new = truly_new & (pos >= 0)
         tag = known_new & ((flags & SAMPLE_TAG_VALID) != 0)
-        tag_error = s["time_tag"][tag] - known.msg_met[pos[tag]]
+        new_error = s["time_tag"][known_new] - known.msg_met[pos[known_new]]
+        tag_error = new_error[tag[known_new]]
         rate_met, rate_error = self._rates(s["rate"].astype(float), flags, truly_new, pos, met, known)
         unanswered = self._pending[1][~np.isin(self._pending[0], seq)]
         left = ~np.isin(cur.pull_seq, seq)
@@ -90,7 +92,7 @@ class TruthJoiner:
         index = cur.pull_index
         prev = np.concatenate([[index[0] if self._last_index is None else self._last_index], index[:-1]])
         self._last_index, self._prev = int(index[-1]), cur
-        return FrameJoin(met[tag], met[known_new], tag_error, rate_met, rate_error, cur.pull_met, MINOR_FRAME_MS * (index - prev),
+        return FrameJoin(met[tag], met[known_new], tag_error, new_error, rate_met, rate_error, cur.pull_met, MINOR_FRAME_MS * (index - prev),
                          cur.pull_stale | (b.pull_skipped > 0), unanswered)
 
     def finish(self) -> np.ndarray:

@@ -2,6 +2,7 @@
 
   time_tag_error_rms_ms, time_tag_error_max_ms (max |error|), time_tag_samples,
   time_tag_valid_fraction (tags flagged valid / samples of new messages: a flag cannot hide errors);
+  time_tag_error_rms_all_ms (every new message's tag, flagged valid or not: what a flag could hide);
   rate_error_rms_deg_s (RMS of the error-vector norm), rate_error_max_deg_s (max norm),
   rate_samples, rate_noise_floor_deg_s (median norm, at least one gyro count per 10 ms),
   rate_spikes (norms above 5x the floor).
@@ -32,6 +33,7 @@ class TimingScore:
     def __init__(self, t0: float) -> None:
         self.t0 = t0
         self.tags = Moments()
+        self.every_tag = Moments()       # flagged valid or not
         self.new_samples = 0
         self.rates = Moments()
         self.norms = LogHistogram()
@@ -39,7 +41,9 @@ class TimingScore:
 
     def add(self, j: FrameJoin) -> None:
         self.tags.add(j.tag_error[j.tag_met >= self.t0])
-        self.new_samples += int(np.count_nonzero(j.new_met >= self.t0))
+        scored_new = j.new_met >= self.t0
+        self.new_samples += int(np.count_nonzero(scored_new))
+        self.every_tag.add(j.new_error[scored_new])
         norm = np.linalg.norm(j.rate_error[j.rate_met >= self.t0], axis=1)
         self.rates.add(norm)
         self.norms.add(norm)
@@ -57,6 +61,7 @@ class TimingScore:
             "time_tag_error_rms_ms": float(self.tags.rms()[0]) * 1e3 if has_tags else None,
             "time_tag_error_max_ms": float(self.tags.max()[0]) * 1e3 if has_tags else None,
             "time_tag_valid_fraction": self.tags.n / self.new_samples if self.new_samples else None,
+            "time_tag_error_rms_all_ms": float(self.every_tag.rms()[0]) * 1e3 if self.every_tag.n else None,
             "rate_samples": self.rates.n,
             "rate_error_rms_deg_s": float(self.rates.rms()[0]) if has_rates else None,
             "rate_error_max_deg_s": float(self.rates.max()[0]) if has_rates else None,

@@ -2,6 +2,7 @@
 and tracker models, and end to end on an emulator run of the Table 4 profile."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import tomllib
@@ -238,9 +239,15 @@ def test_a_ringing_structural_mode_makes_the_rate_alignment_see_the_tracker_offs
     write_report(cals["flexible"], tmp_path / "report.html", [cals["rigid"]])
     written = json.loads((tmp_path / "calibration.json").read_text())["time_sync_rate_alignment"]["ast1"]
     assert written["sigma_s"] == pytest.approx(found["flexible"].sigma_s)
-    table = (tmp_path / "report.html").read_text().split("Tracker-to-IMU time offset")[1]
+    params, table = (tmp_path / "report.html").read_text().split("Tracker-to-IMU time offset")
     for sync in found.values():                             # both recordings' rows, side by side
         assert f"{sync.offset_s * 1e3:.1f} +/- {sync.sigma_s * 1e3:.1f}" in table
+    # the observability comparison: each parameter's row ends with the compared recording's sigma
+    rigid = cals["rigid"]
+    for k, name in enumerate(rigid.names):
+        row = re.search(f"<tr[^>]*><td>{name}</td>(.*?)</tr>", params).group(1)
+        last = f"{rigid.sigma[k]:.3g}" + ("" if rigid.observed[k] else " (not observed)")
+        assert row.endswith(f"<td>{last}</td>"), (name, row[-80:])
 
 
 def test_the_calibrations_fsw_params_fly_the_ea_spin_as_well_as_the_true_values(table4_calibration, tmp_path):

@@ -2,10 +2,12 @@
 and tracker models, and end to end on an emulator run of the Table 4 profile."""
 from __future__ import annotations
 
+import multiprocessing
 import re
 import subprocess
 import sys
 import tomllib
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,7 @@ from ground.calibration.truth import read_truth
 from ground.telemetry import CalibrationData, TrackerData
 from harness.cli import main as hil
 from icd.geometry import GYRO_AXES, TRACKER_ALIGNMENTS, gyro_error_axes
+from run_pool import wanted
 
 ROOT = Path(__file__).resolve().parent.parent
 ARCSEC = np.pi / 648000.0
@@ -117,15 +120,29 @@ def test_the_ground_tool_imports_no_fsw_and_no_dynamics():
 
 
 @pytest.fixture(scope="module")
-def table4_calibration(tmp_path_factory) -> Path:
-    """The Table 4 profile (3,370 s: AST1 alone, AST2 alone, both), build49, serial: the run and its
-    calibration. (The first 575 s of Table 5, X and Z turns only, are not enough: build49's tags still
-    converging there, errors of ms, pull the weak asymmetry/bias combination 6 sigma off.)"""
+def table4_runs(request, tmp_path_factory):
+    """The Table 4 profile (3,370 s: AST1 alone, AST2 alone, both), build49, serial: the run, its
+    calibration and, if a selected test reads it, a second one from the pull METs (Build 4.7's
+    tags) in a worker process beside the first. (The first 575 s of Table 5, X and Z turns only, are
+    not enough: build49's tags still converging there, errors of ms, pull the weak
+    asymmetry/bias combination 6 sigma off.)"""
     out = tmp_path_factory.mktemp("cal4")
     assert hil(["run", str(ROOT / "profiles/calibration_2004.toml"), "--fsw", "build49",
                 "--out", str(out / "run"), "--no-progress", "--no-figures"]) in (0, 1)
-    assert hil(["calibrate", str(out / "run/run.mcap"), "--out", str(out / "cal")]) == 0
-    return out
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+        pulled = pool.submit(calibrate, out / "run/run.mcap", "pull") if "table4_pull_tags" in wanted(request) else None
+        assert hil(["calibrate", str(out / "run/run.mcap"), "--out", str(out / "cal")]) == 0
+        yield out, pulled
+
+
+@pytest.fixture(scope="module")
+def table4_calibration(table4_runs) -> Path:
+    return table4_runs[0]
+
+
+@pytest.fixture(scope="module")
+def table4_pull_tags(table4_runs):
+    return table4_runs[1].result()
 
 
 def test_calibrate_writes_estimates_within_their_sigma_of_the_emulators_truth(table4_calibration):
@@ -153,10 +170,10 @@ def test_fsw_params_toml_is_a_profile_block_with_the_calibration(table4_calibrat
     assert profile.fsw_params["gyro_scale_factor_ppm"] == block["gyro_scale_factor_ppm"]
 
 
-def test_build47s_pull_tags_shift_the_offset_and_corrupt_the_calibration(table4_calibration):
+def test_build47s_pull_tags_shift_the_offset_and_corrupt_the_calibration(table4_calibration, table4_pull_tags):
     import json
     good = json.loads((table4_calibration / "cal/calibration.json").read_text())
-    pulled = calibrate(table4_calibration / "run/run.mcap", "pull")
+    pulled = table4_pull_tags
     # the MET of the pull is late by the latency, the put delay and 0-10 ms of pull phase
     offset = {r["name"]: r["estimate"] for r in good["parameters"]}["tracker_offset"]
     assert 0.002 < offset - pulled.value("tracker_offset") < 0.008

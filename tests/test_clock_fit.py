@@ -1,12 +1,15 @@
 """The window-bracket time-tag corrector (fsw_under_test.clock_fit, .ours) against emulator truth.
 
-Runs feed the real scenario's pulls to the FSW objects in process (the link is not under test
-here) and compare each published time tag with the true sampling MET of the message read.
+Runs feed the real scenario's pulls to the FSW objects without a link (not under test here; the
+runs of the module go to worker processes, one per core) and compare each published time tag
+with the true sampling MET of the message read.
 """
 from __future__ import annotations
 
 import math
+import multiprocessing
 import pickle
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +17,7 @@ import numpy as np
 import pytest
 
 from fsw_inputs import NO_TRACKERS, frame_inputs
+from run_pool import cores, param, selected
 from fsw_under_test.build49 import Build49
 from fsw_under_test.bracket_likelihood import bracket_terms
 from fsw_under_test.clock_fit import FitConfig, WindowBracketFit
@@ -92,13 +96,31 @@ PROFILE_LIMITS_S = {          # ours, RMS after the profile's warm-up
 }
 
 
-@pytest.fixture(scope="module", params=sorted(PROFILE_LIMITS_S))
-def profile_run(request):
-    profile = load_profile(PROFILES / f"{request.param}.toml")
-    lost = LOST_PULL_PROBABILITY if request.param == "noisy_bus" else 0.0
+def profile_tags(name: str):
+    profile = load_profile(PROFILES / f"{name}.toml")
+    lost = LOST_PULL_PROBABILITY if name == "noisy_bus" else 0.0
     duration = min(profile.run.duration_s, profile.scoring.warmup_s + SCORED_S)
     ours, b49 = run([Ours(), Build49()], profile, duration, lost=lost)
-    return request.param, profile, ours, b49
+    return name, profile, ours, b49
+
+
+@pytest.fixture(scope="module")
+def runs(request):
+    """The in-process runs the selected tests of this module read, on every core at once (each
+    run is one process's Python; the tests wait for their own): fixture name -> param -> future."""
+    jobs = {"profile_run": profile_tags, "corner_run": corner_tags, "sweep_run": sweep_tags}
+    futures: dict[str, dict] = {name: {} for name in jobs}
+    with ProcessPoolExecutor(cores(), mp_context=multiprocessing.get_context("fork")) as pool:
+        for item in selected(request):
+            for name, job in jobs.items():
+                if name in item.fixturenames and param(item, name) not in futures[name]:
+                    futures[name][param(item, name)] = pool.submit(job, param(item, name))
+        yield futures
+
+
+@pytest.fixture(scope="module", params=sorted(PROFILE_LIMITS_S))
+def profile_run(request, runs):
+    return runs["profile_run"][request.param].result()
 
 
 def test_ours_within_limit_and_never_worse_than_build49(profile_run):
@@ -203,12 +225,15 @@ CORNERS = {80.0: (1200.0, 700.0, 0.5), -80.0: (1200.0, 700.0, 0.5),
            20.0: (2600.0, 2000.0, 0.5), -20.0: (2600.0, 2000.0, 0.3)}
 
 
-@pytest.fixture(scope="module", params=sorted(CORNERS))
-def corner_run(request):
-    duration, _, _ = CORNERS[request.param]
-    profile = clock_corner(request.param, duration)
+def corner_tags(rate: float):
+    profile = clock_corner(rate, CORNERS[rate][0])
     (tags,) = run([Ours()], profile, valid_only=False)
-    return request.param, profile, tags
+    return rate, profile, tags
+
+
+@pytest.fixture(scope="module", params=sorted(CORNERS))
+def corner_run(request, runs):
+    return runs["corner_run"][request.param].result()
 
 
 def test_tags_flagged_valid_are_within_10_us_rms_from_the_start(corner_run):
@@ -238,15 +263,19 @@ def test_most_tags_are_trusted_once_the_window_holds_bursts(corner_run):
 SWEEP_SEEDS = 3       # of profiles/clock_sweep.toml; the bench runs more: bench/corrector_accuracy.py --sweep 20
 
 
-@pytest.fixture(scope="module", params=range(SWEEP_SEEDS))
-def sweep_run(request):
-    """One seed's clock as `hil montecarlo` would draw it (rate, put jitter, first-pull delay, phase)."""
+def sweep_tags(k: int):
+    """The k-th seed's clock as `hil montecarlo` would draw it (rate, put jitter, first-pull delay, phase)."""
     base = load_profile(PROFILES / "clock_sweep.toml")
-    seed = base.run.seed + request.param
+    seed = base.run.seed + k
     dispersed, _ = disperse(base, seed)
     profile = dispersed.model_copy(update={"dispersions": None, "run": dispersed.run.model_copy(update={"seed": seed})})
     (tags,) = run([Ours()], profile, valid_only=False)
     return seed, profile, tags
+
+
+@pytest.fixture(scope="module", params=range(SWEEP_SEEDS))
+def sweep_run(request, runs):
+    return runs["sweep_run"][request.param].result()
 
 
 def test_tags_are_within_10_us_rms_over_the_dispersed_sweep_flagged_or_not(sweep_run):

@@ -116,7 +116,9 @@ def run_all(o: MonteCarloOptions, profile_text: str) -> list[RunOutcome]:
 
 
 def montecarlo(profile: Profile, o: MonteCarloOptions) -> tuple[Ensemble, dict[str, Path]]:
-    out = Path(o.out_dir)
+    # absolute here: each seed's `hil run` works in the repository (cwd=REPO), not in our folder
+    o = replace(o, out_dir=Path(o.out_dir).resolve(), profile_path=Path(o.profile_path).resolve())
+    out = o.out_dir
     out.mkdir(parents=True, exist_ok=True)
     snapshot = out / "profile.toml"      # every run reads this copy: editing the original mid-run is harmless
     snapshot.write_bytes(Path(o.profile_path).read_bytes())

@@ -54,6 +54,17 @@ def test_hil_runs_a_shipped_profile_by_name_from_another_folder(venv, tmp_path):
     assert (tmp_path / "o" / "fsw.stderr.log").read_text() == ""
 
 
+def test_hil_montecarlo_takes_a_shipped_profile_by_name_and_a_relative_out(venv, tmp_path):
+    """Each seed's run lands in --out, relative to where hil was started (not where its runs work)."""
+    done = subprocess.run([venv / "bin" / "hil", "montecarlo", "paper_burst", "--seeds", "1", "--duration", "500",
+                           "--out", "mc", "--no-progress", "--no-figures"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    (run,) = json.loads((tmp_path / "mc" / "ensemble.json").read_text())["runs"]
+    assert not run["broken"] and (tmp_path / "mc" / "seed_1" / "summary.json").exists()
+    assert (tmp_path / "mc" / "profile.toml").read_bytes() == (ROOT / "profiles" / "paper_burst.toml").read_bytes()
+
+
 def test_an_unknown_profile_name_lists_the_shipped_ones(venv, tmp_path):
     done = subprocess.run([venv / "bin" / "hil", "run", "no_such_profile", "--no-progress"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)

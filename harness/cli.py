@@ -25,7 +25,7 @@ import serial
 from harness import netns
 from harness.fsw_process import BUILTIN_FSWS, EXTERNAL
 from harness.links import can_needs_private_netns
-from harness.profile import ProfileError, load_profile, resolve_profile, shipped_profiles
+from harness.profile import ProfileError, load_profile, shipped_profiles
 
 EXIT_PASS, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 2, 3
 
@@ -319,7 +319,7 @@ def _montecarlo(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     from harness.montecarlo import MonteCarloOptions, montecarlo
     options = MonteCarloOptions(
-        profile_path=resolve_profile(args.profile), out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
+        profile_path=args.profile, out_dir=args.out or Path("out") / f"montecarlo-{profile.run.name}",
         fsw=args.fsw, fsw_cmd=args.fsw_cmd, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs,
         link=args.link, classic_can=args.classic_can, clock=args.clock, duration=args.duration,
         progress=not args.no_progress, extra_args=_passed_link_arguments(args), scheduler=args.scheduler,

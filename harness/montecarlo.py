@@ -28,7 +28,7 @@ from tqdm import tqdm
 from harness.campaign import check_campaign, cluster_client, finished, store
 from harness.ensemble import Ensemble, RunOutcome, aggregate
 from harness.ensemble_report import write_ensemble
-from harness.profile import Profile
+from harness.profile import Profile, resolve_profile
 from harness.report import SERIES_FILE
 
 REPO = Path(__file__).resolve().parents[1]
@@ -116,12 +116,13 @@ def run_all(o: MonteCarloOptions, profile_text: str) -> list[RunOutcome]:
 
 
 def montecarlo(profile: Profile, o: MonteCarloOptions) -> tuple[Ensemble, dict[str, Path]]:
-    # absolute here: each seed's `hil run` works in the repository (cwd=REPO), not in our folder
-    o = replace(o, out_dir=Path(o.out_dir).resolve(), profile_path=Path(o.profile_path).resolve())
+    # a shipped profile's name as `hil run` takes it; absolute paths, since each seed's `hil run`
+    # works in the repository (cwd=REPO), not in our folder
+    o = replace(o, out_dir=Path(o.out_dir).resolve(), profile_path=resolve_profile(o.profile_path).resolve())
     out = o.out_dir
     out.mkdir(parents=True, exist_ok=True)
     snapshot = out / "profile.toml"      # every run reads this copy: editing the original mid-run is harmless
-    snapshot.write_bytes(Path(o.profile_path).read_bytes())
+    snapshot.write_bytes(o.profile_path.read_bytes())
     check_campaign(o, out / "campaign.json", snapshot.read_text())
     outcomes = run_all(o, snapshot.read_text())
     ensemble = aggregate(profile.run.name, [c.label for c in profile.criteria], o.fsw_cmd or o.fsw, o.link,

@@ -112,15 +112,21 @@ def runs(request):
     futures: dict[str, dict] = {name: {} for name in jobs}
     with ProcessPoolExecutor(cores(), mp_context=multiprocessing.get_context("fork")) as pool:
         for item in selected(request):
-            for name, job in jobs.items():
-                if name in item.fixturenames and param(item, name) not in futures[name]:
-                    futures[name][param(item, name)] = pool.submit(job, param(item, name))
+            for name in set(jobs) & set(item.fixturenames):
+                value = param(item, name)
+                if value not in futures[name]:
+                    futures[name][value] = pool.submit(jobs[name], value)
         yield futures
+
+
+def _result(request, runs):
+    """The requesting fixture's run (fixture name and param), awaited."""
+    return runs[request.fixturename][request.param].result()
 
 
 @pytest.fixture(scope="module", params=sorted(PROFILE_LIMITS_S))
 def profile_run(request, runs):
-    return runs["profile_run"][request.param].result()
+    return _result(request, runs)
 
 
 def test_ours_within_limit_and_never_worse_than_build49(profile_run):
@@ -233,7 +239,7 @@ def corner_tags(rate: float):
 
 @pytest.fixture(scope="module", params=sorted(CORNERS))
 def corner_run(request, runs):
-    return runs["corner_run"][request.param].result()
+    return _result(request, runs)
 
 
 def test_tags_flagged_valid_are_within_10_us_rms_from_the_start(corner_run):
@@ -275,7 +281,7 @@ def sweep_tags(k: int):
 
 @pytest.fixture(scope="module", params=range(SWEEP_SEEDS))
 def sweep_run(request, runs):
-    return runs["sweep_run"][request.param].result()
+    return _result(request, runs)
 
 
 def test_tags_are_within_10_us_rms_over_the_dispersed_sweep_flagged_or_not(sweep_run):

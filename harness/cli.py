@@ -103,7 +103,8 @@ def _replay_parser(command) -> None:
     y.add_argument("mcap", type=Path, help="a run recording (run.mcap)")
     _fsw_arguments(y)
     y.add_argument("--out", type=Path, required=True, help="output folder")
-    y.add_argument("--no-progress", action="store_true", help="no progress bar")
+    y.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (away from a terminal: no progress line a minute)")
     y.add_argument("--no-figures", action="store_true", help="report.html without plots")
 
 
@@ -142,7 +143,8 @@ def _run_arguments(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--fsw-serial-url", default="", help="the FSW's end of --serial-url")
     p.add_argument("--can-interface", help="python-can interface (overrides CAN_INTERFACE/config)")
     p.add_argument("--can-channel", help="python-can channel (overrides CAN_CHANNEL/config)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (away from a terminal: no progress line a minute)")
     p.add_argument("--no-figures", action="store_true",
                    help="report.html without plots (a few seconds less per run; metrics and verdicts unchanged)")
 

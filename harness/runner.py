@@ -16,8 +16,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Protocol
 
-from tqdm import tqdm
-
 from harness.closed_loop import ClosedLoopScenario
 from harness.analysis import RunAnalysis, analyse_recording, scoring_setup
 from harness.fsw_process import FswProcess, fsw_command, fsw_environment
@@ -25,6 +23,7 @@ from harness.link_session import Broken, LinkSession
 from harness.links import DownlinkFaults, HarnessLink, open_can_link, open_serial_link
 from harness.options import EXIT_BROKEN, EXIT_FAIL, EXIT_PASS, Link, RunOptions, RunResult
 from harness.profile import Profile
+from harness.progress import Progress
 from harness.recording import RunReader, RunRecorder
 from harness.report import RecordingInfo
 from harness.scenario import MajorFrame, Scenario
@@ -107,7 +106,7 @@ def _drive(session: LinkSession, scenario, duration: float, progress: bool) -> N
     session.handshake()
     gc.collect()
     gc.freeze()     # what setup built lives to the end: no full collection re-scans it (~80 ms each)
-    bar = tqdm(total=int(round(duration)), unit="s", desc="MET", disable=None if progress else True, leave=False)
+    bar = Progress(int(round(duration)), "s", "MET", enabled=progress)
     last = None
     try:
         if isinstance(scenario, ClosedLoopScenario):

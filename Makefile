@@ -25,9 +25,10 @@ bench-80h:
 	$(PY) bench/bench_80h.py --fsw build49 ours build47
 
 # The same for the closed loop (profiles/ea_80h_closed_loop.toml: to MET 290,000, bias estimation
-# off, 4 h more), keeping the recordings and reports (Figs 2, 3, 12, 13) in out/80h-closed.
+# off, 4 h more), keeping the recordings and reports (Figs 2, 3, 12, 13) in out/80h-closed; both FSWs at
+# once (each run is about one core: its two processes take turns).
 bench-80h-closed:
-	$(PY) bench/bench_80h.py --profile profiles/ea_80h_closed_loop.toml --fsw build49 build47 --out out/80h-closed
+	$(PY) bench/bench_80h.py --profile profiles/ea_80h_closed_loop.toml --fsw build49 build47 --out out/80h-closed --parallel
 
 # The ground calibration over 20 seeds of the Table 5 maneuver (profiles/calibration_2005.toml, build49):
 # per parameter the seeds within 3 sigma of truth, and the ensemble NEES against its 95 % interval,

@@ -5,12 +5,16 @@ For each FSW: `hil run` of 4,000 s (just past the warm-up) and of the whole prof
 FSW and `hil report`, their ratio 80 h / 1 h (flat memory: within 1.2), MCAP bytes per simulated
 second, and the verdict. Prints figures; asserts nothing.
 
-    python bench/bench_80h.py [--fsw build49 ...] [--out DIR] [--duration S]
+    python bench/bench_80h.py [--fsw build49 ...] [--out DIR] [--duration S] [--parallel]
+
+--parallel runs the FSWs at once, one pair of runs each: a virtual-time run is its two processes
+taking turns (about one core), so on 2 cores two FSWs take about the time of one.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from concurrent.futures import ThreadPoolExecutor
 import tempfile
 from pathlib import Path
 
@@ -43,22 +47,31 @@ def main() -> None:
     parser.add_argument("--profile", type=Path, default=PROFILE, help="default: profiles/ea_80h.toml (open loop)")
     parser.add_argument("--duration", type=float, default=None, help="the long run's MET (default: the profile's)")
     parser.add_argument("--out", type=Path, help="keep the recordings here (default: a temporary folder)")
+    parser.add_argument("--parallel", action="store_true", help="the FSWs at once (one core each)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         base = args.out or Path(tmp)
-        for fsw in args.fsw:
-            short = one(fsw, SHORT_S, base / f"{fsw}-1h", args.profile)
-            long = one(fsw, args.duration, base / f"{fsw}-80h", args.profile)
-            print(f"{fsw}: {args.profile.name}, serial, virtual clock")
-            print(f"  {'':10s} {'sim s':>8s} {'wall s':>8s} {'x real':>7s} {'harness MB':>10s} {'FSW MB':>7s} "
-                  f"{'report MB':>9s} {'report s':>8s} {'MCAP B/s':>9s}  verdict")
-            for name, r in (("1 h", short), ("whole", long)):
-                print(f"  {name:10s} {r['sim_s']:8.0f} {r['wall_s']:8.1f} {r['rtf']:7.0f} {r['harness_mb']:10.0f} "
-                      f"{r['fsw_mb'] or float('nan'):7.0f} {r['report_mb']:9.0f} {r['report_s']:8.1f} "
-                      f"{r['mcap_b_s']:9.0f}  {r['verdict']} (exit {r['code']}, report exit {r['report_code']})")
-            ratios = {k: long[k] / short[k] for k in ("harness_mb", "fsw_mb", "report_mb") if short[k] and long[k]}
-            print("  peak RSS whole / 1 h: " + ", ".join(f"{k[:-3]} {v:.2f}" for k, v in ratios.items()))
+        pair = lambda fsw: (one(fsw, SHORT_S, base / f"{fsw}-1h", args.profile),            # noqa: E731
+                            one(fsw, args.duration, base / f"{fsw}-80h", args.profile))
+        if args.parallel:
+            with ThreadPoolExecutor(len(args.fsw)) as pool:      # each pair waits on its own child processes
+                results = list(pool.map(pair, args.fsw))
+        else:
+            results = map(pair, args.fsw)
+        for fsw, (short, long) in zip(args.fsw, results):
+            _print(fsw, args.profile, short, long)
 
+
+def _print(fsw: str, profile: Path, short: dict, long: dict) -> None:
+    print(f"{fsw}: {profile.name}, serial, virtual clock")
+    print(f"  {'':10s} {'sim s':>8s} {'wall s':>8s} {'x real':>7s} {'harness MB':>10s} {'FSW MB':>7s} "
+          f"{'report MB':>9s} {'report s':>8s} {'MCAP B/s':>9s}  verdict")
+    for name, r in (("1 h", short), ("whole", long)):
+        print(f"  {name:10s} {r['sim_s']:8.0f} {r['wall_s']:8.1f} {r['rtf']:7.0f} {r['harness_mb']:10.0f} "
+              f"{r['fsw_mb'] or float('nan'):7.0f} {r['report_mb']:9.0f} {r['report_s']:8.1f} "
+              f"{r['mcap_b_s']:9.0f}  {r['verdict']} (exit {r['code']}, report exit {r['report_code']})")
+    ratios = {k: long[k] / short[k] for k in ("harness_mb", "fsw_mb", "report_mb") if short[k] and long[k]}
+    print("  peak RSS whole / 1 h: " + ", ".join(f"{k[:-3]} {v:.2f}" for k, v in ratios.items()), flush=True)
 
 if __name__ == "__main__":
     main()

@@ -5,13 +5,13 @@ criteria in order). NEES / NIS: (a) the mean over runs and time against three 95
 all samples taken as independent (far too narrow for NEES), the sum of the runs' effective sample
 counts (harness.consistency: still too narrow, since a bias error outlasts the scored window and
 the autocorrelation estimate cannot see that), and the runs as the independent samples,
-chi2.ppf([.025, .975], d M) / M for M runs. The last gives the verdict, which fails the ensemble
+chi2_ppf([.025, .975], d M) / M for M runs. The last gives the verdict, which fails the ensemble
 like a failed run: runs are independent, and a run's time average varies no more than one of its
 samples, so the interval holds however long the errors stay correlated within a run. (b) At each
-second, the mean over the M runs (independent) against the same chi2.ppf([.025, .975], d M) / M,
+second, the mean over the M runs (independent) against the same chi2_ppf([.025, .975], d M) / M,
 and the fraction of seconds inside (about 0.95 when consistent). Spread: per axis, the RMS and std
 over runs of the final error against the filter's RMS final sigma; a consistent filter gives
-rms/sigma inside sqrt(chi2.ppf([.025, .975], M) / M).
+rms/sigma inside sqrt(chi2_ppf([.025, .975], M) / M).
 """
 from __future__ import annotations
 
@@ -20,12 +20,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
 
 from harness.report import SERIES_FILE, AttitudeSeries, load_series
 from harness.scoring import json_safe
 from harness.scoring.attitude_join import ARCSEC
 from harness.scoring.consistency import LEVEL, chi2_mean_interval
+from harness.scoring.stats import chi2_ppf
 
 EXIT_PASS, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_BROKEN = 0, 1, 2, 3
 
@@ -109,7 +109,7 @@ def ensemble_test(series: list[AttitudeSeries], summaries: list[dict], t0: float
     m_t = finite.sum(axis=0)
     per_time = np.where(m_t > 0, np.nansum(table, axis=0) / np.maximum(m_t, 1), np.nan)
     m_safe = np.maximum(m_t, 1)
-    t_low, t_high = (chi2.ppf(q, dof * m_safe) / m_safe for q in ((1 - LEVEL) / 2, (1 + LEVEL) / 2))
+    t_low, t_high = (chi2_ppf(q, dof * m_safe) / m_safe for q in ((1 - LEVEL) / 2, (1 + LEVEL) / 2))
     inside = (per_time >= t_low) & (per_time <= t_high) & (m_t > 0)
     return {"mean": mean, "samples": n, "bound_low": low, "bound_high": high, "mean_in_bounds": int(low <= mean <= high),
             "effective_samples": n_eff, "effective_bound_low": e_low, "effective_bound_high": e_high,
@@ -133,7 +133,7 @@ def spread(errors: np.ndarray, variances: np.ndarray) -> dict:
         return {"runs": 0}
     e, v = errors[ok], variances[ok]
     rms, sigma = np.sqrt(np.mean(e ** 2, axis=0)), np.sqrt(np.mean(v, axis=0))
-    low, high = np.sqrt(chi2.ppf([(1 - LEVEL) / 2, (1 + LEVEL) / 2], m) / m)
+    low, high = np.sqrt(chi2_ppf([(1 - LEVEL) / 2, (1 + LEVEL) / 2], m) / m)
     ratio = rms / sigma
     return {"runs": m, "mean": e.mean(axis=0).tolist(), "std": e.std(axis=0, ddof=1 if m > 1 else 0).tolist(),
             "rms": rms.tolist(), "filter_sigma_rms": sigma.tolist(), "rms_over_sigma": ratio.tolist(),

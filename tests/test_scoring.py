@@ -156,3 +156,15 @@ def test_notes_name_failing_consistency_figures_no_criterion_judges():
     assert notes({}, [], CalibrationGap(839.0, 0.5))[0].startswith("uncalibrated FSW: its [fsw_params] gyro "
                                                                     "calibration is up to 839 arcsec")
     assert notes({}, [], CalibrationGap(0.5, 0.5)) == []
+
+
+def test_chi2_quantile_is_scipy_stats_own_and_the_fsw_gate_its_value():
+    """harness.scoring.stats.chi2_ppf and the FSW's gate avoid importing scipy.stats; the values
+    must be scipy.stats.chi2.ppf's, bit for bit, at the quantiles and dof the scoring uses."""
+    from scipy.stats import chi2
+    from fsw_under_test.attitude.params import CHI2_THRESHOLD
+    from harness.scoring.stats import chi2_ppf
+    for q in ([0.025, 0.975], 0.975, [0.0125, 0.9875]):
+        for dof in (1, 3, 6, 24, 480, 3 * 3600, 6 * 290_000):
+            assert np.array_equal(chi2_ppf(q, dof), chi2.ppf(q, dof)), (q, dof)
+    assert CHI2_THRESHOLD == chi2.ppf(1.0 - 1e-5, 3) and 25.9 < CHI2_THRESHOLD < 25.91      # "25.9 for 3 dof"

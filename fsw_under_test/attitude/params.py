@@ -3,13 +3,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from fsw_under_test.attitude.gyro_rates import GyroCalibration
 from fsw_under_test.attitude.mekf import GyroNoise
 from fsw_under_test.attitude.tracker_meas import TrackerParams
 
-CHI2_THRESHOLD = float(chi2.ppf(1.0 - 1e-5, 3))    # "set very conservatively": 25.9 for 3 dof
+# "set very conservatively": 25.9 for 3 dof; scipy.stats.chi2.ppf(1 - 1e-5, 3) by its own formula (scipy 1.17),
+# without importing scipy.stats (~0.5 s at each FSW start)
+CHI2_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - 1e-5))
 
 
 @dataclass(frozen=True)

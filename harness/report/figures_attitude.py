@@ -12,10 +12,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy.stats import chi2  # noqa: E402
 
 from harness.report.collect import FigureData  # noqa: E402
 from harness.report.figures import outside_legend, png, shade_warmup  # noqa: E402
+from harness.scoring.stats import chi2_ppf  # noqa: E402
 
 AXES = ("x", "y", "z")
 NEES_WINDOW_S = 100          # moving mean shown over the per-second NEES
@@ -95,7 +95,7 @@ def fig_residuals(d: FigureData) -> bytes:
     ys, xs = (mean, x) if d.attitude.exact else (np.concatenate([lo, hi]), np.concatenate([x, x]))
     ok = np.isfinite(ys) & (ys > 0)
     cx.semilogy(xs[ok] - d.start, ys[ok], ".", ms=2)
-    cx.axhline(chi2.ppf(0.975, 3), color="r", lw=0.8, label="chi2(3) 97.5 %")
+    cx.axhline(chi2_ppf(0.975, 3), color="r", lw=0.8, label="chi2(3) 97.5 %")
     cx.set(xlabel="s since start", ylabel="NIS (chi-square)")
     outside_legend(cx)
     return png(fig)
@@ -138,7 +138,7 @@ def fig_nees(d: FigureData) -> bytes:
             ax.fill_between(x - d.start, np.maximum(lo, 1e-3), np.maximum(hi, 1e-3), color="0.7", lw=0,
                             label="min..max per bin")
             ax.semilogy(x[ok] - d.start, mean[ok], "C0", lw=1, label=f"mean per {d.attitude.width:.0f} s bin")
-        low, high = chi2.ppf([0.025, 0.975], dof)
+        low, high = chi2_ppf([0.025, 0.975], dof)
         ax.axhline(dof, color="k", lw=0.8)
         for y in (low, high):
             ax.axhline(y, color="r", lw=0.8, ls="--")

@@ -6,9 +6,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from harness.report.collect import FigureData
-from harness.report.figures import all_figures
-from harness.report.figures_attitude import attitude_figures
-from harness.report.figures_control import control_figures
 from harness.report.html import RecordingInfo, render_html
 from harness.scoring import Summary
 
@@ -65,6 +62,10 @@ def write_reports(rec: RecordingInfo, summary: Summary, figures: FigureData | No
     if figures is None:
         paths["report"].write_text(render_html(rec, summary, None))
         return paths
+    # matplotlib (~0.3 s to import) only for a report with plots: --no-figures runs never load it
+    from harness.report.figures import all_figures
+    from harness.report.figures_attitude import attitude_figures
+    from harness.report.figures_control import control_figures
     att = attitude_figures(figures) if figures.has_attitude else None
     ctl = control_figures(figures) if figures.control.seen else None
     paths["report"].write_text(render_html(rec, summary, all_figures(figures), att, ctl))

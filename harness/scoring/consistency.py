@@ -1,7 +1,7 @@
 """Chi-square consistency tests of a filter: the mean of NEES / NIS samples against its 95 % interval.
 
 For N independent chi2(d) samples, N * mean ~ chi2(d N), so the interval of the mean is
-chi2.ppf([0.025, 0.975], d N) / N (Bar-Shalom, Li, Kirubarajan, ch. 5.4). That holds for NIS
+chi2_ppf([0.025, 0.975], d N) / N (Bar-Shalom, Li, Kirubarajan, ch. 5.4). That holds for NIS
 (a consistent filter's innovations are white) and for an ensemble at one instant (independent
 runs), but NEES samples of ONE run are correlated in time (a bias error lasts hours), which makes
 that interval far too narrow. The "effective" interval uses N_eff = N / tau instead, tau being the
@@ -15,9 +15,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
-from harness.scoring.stats import AutoCovariance
+from harness.scoring.stats import AutoCovariance, chi2_ppf
 
 LEVEL = 0.95
 
@@ -25,7 +24,7 @@ LEVEL = 0.95
 def chi2_mean_interval(dof: int, n: float, level: float = LEVEL) -> tuple[float, float]:
     """Interval of the mean of n independent chi2(dof) values."""
     tail = (1.0 - level) / 2.0
-    low, high = chi2.ppf([tail, 1.0 - tail], dof * n) / n
+    low, high = chi2_ppf([tail, 1.0 - tail], dof * n) / n
     return float(low), float(high)
 
 

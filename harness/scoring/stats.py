@@ -6,6 +6,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import gammaincinv
+
+
+def chi2_ppf(q, dof):
+    """scipy.stats.chi2.ppf(q, dof) for 0 < q < 1: its own formula (scipy 1.17), bit for bit,
+    without importing scipy.stats (~0.5 s at each process start)."""
+    return 2.0 * gammaincinv(np.asarray(dof, float) / 2.0, q)
 
 
 class Moments:

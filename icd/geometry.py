@@ -9,7 +9,6 @@ q_err = conj(q_ast1) * q_ast2 is the AST2-relative misalignment in body coordina
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 GYRO_NAMES = ("A", "B", "C", "D")
 
@@ -37,10 +36,31 @@ def gyro_error_axes(axes: np.ndarray = GYRO_AXES) -> tuple[np.ndarray, np.ndarra
 
 # Nominal optical alignments: tracker frame T (boresight +Z_T) in body coordinates.
 # AST1 looks along body +Z, AST2 along body +X; both are normal to the Sun line (-Y).
-TRACKER_ALIGNMENTS = {
-    "ast1": Rotation.identity(),
-    "ast2": Rotation.from_euler("y", 90.0, degrees=True),
-}
-
 # The digital Sun sensor head (frame S, boresight +Z_S) on the sunshade: +Z_S along body -Y.
-SUN_SENSOR_ALIGNMENT = Rotation.from_euler("x", 90.0, degrees=True)    # R_BS
+# As scipy Rotations (TRACKER_ALIGNMENTS, SUN_SENSOR_ALIGNMENT: built on first use, so that a
+# process that needs only the matrices, the FSW, never imports scipy.spatial, ~0.5 s at start):
+_ALIGNMENT_EULER = {"ast1": None, "ast2": ("y", 90.0), "sun": ("x", 90.0)}
+# ... and their matrices (tracker or head -> body), exactly Rotation.as_matrix() of them
+# (tests/test_geometry.py): 2.22e-16 is what cos(90 deg) comes to through the quaternion.
+_C90 = 2.220446049250313e-16
+TRACKER_ALIGNMENT_MATRICES = {
+    "ast1": np.eye(3),
+    "ast2": np.array([[_C90, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, _C90]]),
+}
+SUN_SENSOR_MATRIX = np.array([[1.0, 0.0, 0.0], [0.0, _C90, -1.0], [0.0, 1.0, _C90]])    # R_BS
+
+
+def _rotation(euler):
+    from scipy.spatial.transform import Rotation
+    return Rotation.identity() if euler is None else Rotation.from_euler(euler[0], euler[1], degrees=True)
+
+
+def __getattr__(name: str):
+    if name == "TRACKER_ALIGNMENTS":
+        value = {k: _rotation(e) for k, e in _ALIGNMENT_EULER.items() if k != "sun"}
+    elif name == "SUN_SENSOR_ALIGNMENT":
+        value = _rotation(_ALIGNMENT_EULER["sun"])        # R_BS
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value

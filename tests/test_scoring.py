@@ -159,8 +159,9 @@ def test_notes_name_failing_consistency_figures_no_criterion_judges():
 
 
 def test_chi2_quantile_is_scipy_stats_own_and_the_fsw_gate_its_value():
-    """harness.scoring.stats.chi2_ppf and the FSW's gate avoid importing scipy.stats; the values
-    must be scipy.stats.chi2.ppf's, bit for bit, at the quantiles and dof the scoring uses."""
+    """harness.scoring.stats.chi2_ppf avoids importing scipy.stats and the FSW's gate is a number
+    in its parameter table; both must be scipy.stats.chi2.ppf's, bit for bit (the scoring's
+    quantiles and dof)."""
     from scipy.stats import chi2
     from fsw_under_test.attitude.params import CHI2_THRESHOLD
     from harness.scoring.stats import chi2_ppf

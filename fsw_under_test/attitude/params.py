@@ -3,15 +3,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from scipy.special import gammaincinv
-
 from fsw_under_test.attitude.gyro_rates import GyroCalibration
 from fsw_under_test.attitude.mekf import GyroNoise
 from fsw_under_test.attitude.tracker_meas import TrackerParams
 
-# "set very conservatively": 25.9 for 3 dof; scipy.stats.chi2.ppf(1 - 1e-5, 3) by its own formula (scipy 1.17),
-# without importing scipy.stats (~0.5 s at each FSW start)
-CHI2_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - 1e-5))
+# the innovation gate, "set very conservatively": chi-square of 3 dof exceeded with probability 1e-5
+# (a flight parameter table holds the number: scipy.stats.chi2.ppf(1 - 1e-5, 3), tests/test_scoring.py)
+CHI2_THRESHOLD = 25.90174974567149
 
 
 @dataclass(frozen=True)

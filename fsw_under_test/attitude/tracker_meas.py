@@ -16,13 +16,13 @@ from typing import Sequence
 
 import numpy as np
 
-from icd.geometry import TRACKER_ALIGNMENTS
+from icd.geometry import TRACKER_ALIGNMENT_MATRICES
 from icd.messages import QUATERNION_LSB, TRACKER_COV_LSB_RAD2, TRACKER_NOMINAL_LATENCY_S, TRACKER_VALID
 from fsw_under_test.attitude import quat
 
 ARCSEC = np.pi / 648_000.0
 QUATERNION_NORM_TOLERANCE = 1e-3
-ALIGNMENT_MATRICES = {name: rot.as_matrix() for name, rot in TRACKER_ALIGNMENTS.items()}
+ALIGNMENT_MATRICES = TRACKER_ALIGNMENT_MATRICES
 
 
 @dataclass(frozen=True)

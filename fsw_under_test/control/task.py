@@ -16,14 +16,14 @@ from fsw_under_test.control.params import ControlParams
 from fsw_under_test.control.rates50 import Build47CycleImu, CountCycleImu, GyroSolver, read_pull
 from fsw_under_test.attitude import EstimatorParams
 from fsw_under_test.attitude import quat
-from icd.geometry import SUN_SENSOR_ALIGNMENT
+from icd.geometry import SUN_SENSOR_MATRIX
 from icd.messages import (CMD_BIAS_ESTIMATION, CMD_MODE, CMD_TCM, CONTROL_BIAS_ESTIMATION, CONTROL_BURNING,
                           CONTROL_CUT_OFF, CONTROL_SUN_VALID, MODE_EA, MODE_INERTIAL, MODE_TCM, QUATERNION_LSB,
                           SUN_ANGLE_LSB_RAD, FswAttitude, FswControl, GroundCommand, Message, SunSensorMessage,
                           ThrusterCommand, WheelCommand, WheelTach)
 
 DEG_H = math.pi / 180.0 / 3600.0
-SUN_MOUNT = tuple(map(tuple, np.round(SUN_SENSOR_ALIGNMENT.as_matrix()).tolist()))   # R_BS rows: +Z_S -> -Y_B
+SUN_MOUNT = tuple(map(tuple, np.round(SUN_SENSOR_MATRIX).tolist()))   # R_BS rows: +Z_S -> -Y_B
 NO_THRUST = (0.0, 0.0, 0.0, 0.0)
 
 

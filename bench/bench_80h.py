@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 import tempfile
 from pathlib import Path
@@ -49,18 +50,28 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="keep the recordings here (default: a temporary folder)")
     parser.add_argument("--parallel", action="store_true", help="the FSWs at once (one core each)")
     args = parser.parse_args()
+    printing = threading.Lock()
     with tempfile.TemporaryDirectory() as tmp:
         base = args.out or Path(tmp)
-        pair = lambda fsw: (one(fsw, SHORT_S, base / f"{fsw}-1h", args.profile),            # noqa: E731
-                            one(fsw, args.duration, base / f"{fsw}-80h", args.profile))
+
+        def measure(fsw: str) -> None:
+            """One FSW's pair, printed when done; a failure is printed and does not lose the others'."""
+            try:
+                short = one(fsw, SHORT_S, base / f"{fsw}-1h", args.profile)
+                long = one(fsw, args.duration, base / f"{fsw}-80h", args.profile)
+            except Exception as exc:          # noqa: BLE001  a dead run leaves no summary.json, say
+                with printing:
+                    print(f"{fsw}: failed: {exc!r}", flush=True)
+                return
+            with printing:
+                _print(fsw, args.profile, short, long)
+
         if args.parallel:
             with ThreadPoolExecutor(len(args.fsw)) as pool:      # each pair waits on its own child processes
-                results = list(pool.map(pair, args.fsw))
+                list(pool.map(measure, args.fsw))
         else:
-            results = map(pair, args.fsw)
-        for fsw, (short, long) in zip(args.fsw, results):
-            _print(fsw, args.profile, short, long)
-
+            for fsw in args.fsw:
+                measure(fsw)
 
 def _print(fsw: str, profile: Path, short: dict, long: dict) -> None:
     print(f"{fsw}: {profile.name}, serial, virtual clock")

@@ -15,7 +15,7 @@ LINE_INTERVAL_S = 60.0
 class Progress:
     def __init__(self, total: int, unit: str, desc: str, enabled: bool = True, stream: TextIO | None = None) -> None:
         self.stream = sys.stderr if stream is None else stream
-        terminal = enabled and self.stream.isatty()
+        terminal = enabled and getattr(self.stream, "isatty", lambda: False)()
         self.bar = tqdm(total=total, unit=unit, desc=desc, file=self.stream, disable=not terminal, leave=False)
         self.lines = enabled and not terminal
         self.total, self.unit, self.desc, self.done = total, unit, desc, 0
@@ -28,8 +28,11 @@ class Progress:
         if self.lines and (now := time.perf_counter()) >= self.next_line:
             meter = tqdm.format_meter(self.done, self.total, now - self.start, unit=self.unit, prefix=self.desc,
                                      ascii=True)
-            print(f"hil: {meter}", file=self.stream, flush=True)
             self.next_line = now + LINE_INTERVAL_S
+            try:
+                print(f"hil: {meter}", file=self.stream, flush=True)
+            except (OSError, ValueError):       # a closed pipe or file: the run goes on without its lines
+                self.lines = False
 
     def close(self) -> None:
         self.bar.close()

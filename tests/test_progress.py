@@ -52,3 +52,15 @@ def test_a_run_away_from_a_terminal_logs_its_progress(tmp_path, monkeypatch, cap
                                                              duration=30.0, progress=True))
     counts = [int(m) for m in re.findall(r"hil: MET:.*?(\d+)/30 ", capsys.readouterr().err)]
     assert counts and counts == sorted(counts) and 1 <= counts[0] and counts[-1] <= 30
+
+
+def test_a_closed_log_stops_the_lines_not_the_run(monkeypatch):
+    class _Gone(io.StringIO):
+        def write(self, text):
+            raise BrokenPipeError("the reader went away")
+    monkeypatch.setattr(progress, "LINE_INTERVAL_S", 0.0)
+    bar = progress.Progress(10, "s", "MET", stream=_Gone())
+    for _ in range(10):
+        bar.update()                    # raises nothing
+    bar.close()
+    assert bar.done == 10 and not bar.lines

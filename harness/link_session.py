@@ -4,9 +4,8 @@ Virtual clock: a pipelined lockstep. A major frame's downlink goes out in one ba
 up to `window` frames may be in flight before the harness waits for the oldest ACK, so
 the harness prepares and sends the next seconds while the FSW works on earlier ones. The FSW
 sees the same bytes in the same order whatever the window (its answers cannot change the
-downlink of an open-loop run), so runs stay deterministic; window = 1 is plain lockstep.
-Closed loop (closed_second): lockstep per 50 Hz control cycle, with frame n + 1 opened before
-ACK(n) comes (virtual clock), so that the two ends of second n overlap.
+downlink of an open-loop run), so runs stay deterministic; window = 1 is plain lockstep, the
+unit a closed loop will shrink to one control cycle.
 Realtime clock: every message leaves at its MET on the wall clock (time.perf_counter); the uplink
 is read while waiting, and ACKs are never waited for (the FSW cannot slow the bus).
 Uplink frames belong to the oldest frame not yet acknowledged; ACK(n) closes frame n, which is
@@ -163,16 +162,9 @@ class LinkSession:
     def closed_second(self, loop, second: int) -> None:
         """One major frame of a closed-loop run (harness.closed_loop): per control cycle its downlink,
         CYCLE last, then the FSW's WHEEL_CMD for it before the dynamics go on (lockstep; in
-        realtime the command must come before the next cycle's first pull, else the last is held).
-        Virtual clock: SYNC(n) goes out before the harness assembles frame n, and ACK(n) is awaited
-        only before frame n + 2 opens, so the FSW's end of second n (its ACK(n) precedes its
-        WHEEL_CMD(n + 1, 0)) overlaps the harness's assembly of frame n and, once ACK(n) is in, its
-        recording; the FSW sees the same bytes in the same order. Realtime: frame n is assembled
-        first and ACK(n) awaited before frame n + 1, so that ACK(n) is read as it comes (its
-        latency is recorded)."""
-        in_flight = 1 if self.realtime else 2          # frames open at most, this one included
-        if len(self.open) >= in_flight:
-            self._wait_for(lambda: len(self.open) < in_flight, self.ack_timeout_s, f"ACK({self.open[0].record.second})")
+        realtime the command must come before the next cycle's first pull, else the last is held)."""
+        if self.open:
+            self._wait_for(lambda: not self.open, self.ack_timeout_s, f"ACK({second - 1})")
         loop.begin(second)
         self.open.append(_Open(SecondRecord(second), float(second + 1)))
         self._take_orphans()
@@ -190,23 +182,11 @@ class LinkSession:
             fresh = lambda m: m is not None and (m.second, m.cycle) == (second, j)   # noqa: E731
             if wheel is not None:
                 loop.apply(wheel.torque, thrust.on_time if fresh(thrust) else ())
-        if self.realtime:
-            self._assemble(loop)
-            self._send_sync(second, loop.sync_met)
-            return
-        try:
-            self._send_sync(second, loop.sync_met)
-        finally:                        # nothing is read meanwhile: ACK(n) finds the frame whole
-            self._assemble(loop)        # (and a frame whose SYNC failed is recorded whole)
-
-    def _assemble(self, loop) -> None:
         frame = loop.end()
         r = self.open[-1].record
         r.truth, r.pulls, r.trackers, r.sun, r.tach = (frame.truth, frame.pulls, _trackers_by_name(frame),
                                                        frame.sun, frame.tach)
-
-    def _send_sync(self, second: int, met: float) -> None:
-        self._send_control(Sync(second), met)
+        self._send_control(Sync(second), frame.sync_met)
         self.open[-1].sync_wall = time.perf_counter()
 
     def _await_command(self, second: int, cycle: int, met: float) -> None:

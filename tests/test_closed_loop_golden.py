@@ -142,9 +142,7 @@ def capture(profile_text: str, seconds: int) -> dict[str, np.ndarray]:
             _flat("cycle.command_bytes", np.frombuffer(b"".join(c.encode() for _, c in d.commands), np.uint8), rows)
             if cmd is not None:
                 s.apply(*cmd)
-        sync_met = s.sync_met            # what the link session sends SYNC(n) with, before end()
         f = s.end()
-        assert sync_met == f.sync_met, (s.second, sync_met, f.sync_met)
         for name in ("pulls", "trackers", "sun", "tach"):
             _flat(f"frame.{name}.bytes", np.frombuffer(getattr(f, name).tobytes(), np.uint8), rows)
         for name in ("pull_met", "tracker_ids", "tracker_after"):

@@ -98,11 +98,6 @@ class ClosedLoopScenario:
         self._pull_met_read, self._pull_met = pulls.met_read.tolist(), pulls.met.tolist()
         self._last_read = index.reshape(-1, PULLS_PER_CYCLE).max(axis=1).tolist()   # per cycle
 
-    @property
-    def sync_met(self) -> float:
-        """MajorFrame.sync_met of the second begun, before end() assembles it."""
-        return max(float(self.second + 1), self._pull_met[-1])
-
     def apply(self, wheel_torque: tuple, thruster_on_s: tuple = ()) -> None:
         """The FSW's command for the next cycle (the last one is held when none came)."""
         self.command = CycleCommand(tuple(wheel_torque), tuple(thruster_on_s))

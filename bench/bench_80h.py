@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -72,6 +72,7 @@ def main() -> None:
         else:
             for fsw in args.fsw:
                 measure(fsw)
+
 
 def _print(fsw: str, profile: Path, short: dict, long: dict) -> None:
     print(f"{fsw}: {profile.name}, serial, virtual clock")

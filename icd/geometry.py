@@ -39,7 +39,8 @@ def gyro_error_axes(axes: np.ndarray = GYRO_AXES) -> tuple[np.ndarray, np.ndarra
 # The digital Sun sensor head (frame S, boresight +Z_S) on the sunshade: +Z_S along body -Y.
 # As scipy Rotations (TRACKER_ALIGNMENTS, SUN_SENSOR_ALIGNMENT: built on first use, so that a
 # process that needs only the matrices, the FSW, never imports scipy.spatial, ~0.5 s at start):
-_ALIGNMENT_EULER = {"ast1": None, "ast2": ("y", 90.0), "sun": ("x", 90.0)}
+_TRACKER_EULER = {"ast1": None, "ast2": ("y", 90.0)}
+_SUN_EULER = ("x", 90.0)
 # ... and their matrices (tracker or head -> body), exactly Rotation.as_matrix() of them
 # (tests/test_geometry.py): 2.22e-16 is what cos(90 deg) comes to through the quaternion.
 _C90 = 2.220446049250313e-16
@@ -57,9 +58,9 @@ def _rotation(euler):
 
 def __getattr__(name: str):
     if name == "TRACKER_ALIGNMENTS":
-        value = {k: _rotation(e) for k, e in _ALIGNMENT_EULER.items() if k != "sun"}
+        value = {name: _rotation(euler) for name, euler in _TRACKER_EULER.items()}
     elif name == "SUN_SENSOR_ALIGNMENT":
-        value = _rotation(_ALIGNMENT_EULER["sun"])        # R_BS
+        value = _rotation(_SUN_EULER)        # R_BS
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fsw_under_test.attitude import quat
-from fsw_under_test.attitude.tracker_meas import ALIGNMENT_MATRICES, ARCSEC, Measurements
+from fsw_under_test.attitude.tracker_meas import ARCSEC, Measurements
+from icd.geometry import TRACKER_ALIGNMENT_MATRICES
 
 PAIR_PERIOD_S = 0.1           # trackers run at 10 Hz on the bus schedule
 
@@ -53,5 +54,5 @@ class MisalignmentFilter:
         """The estimate in AST2 axes (the ground calibration's format, Table 6); recomputed only
         when a pair changed it."""
         if self._ast2[0] != self.pairs:
-            self._ast2 = (self.pairs, ALIGNMENT_MATRICES["ast2"].T @ self.estimate_body / ARCSEC)
+            self._ast2 = (self.pairs, TRACKER_ALIGNMENT_MATRICES["ast2"].T @ self.estimate_body / ARCSEC)
         return self._ast2[1]

@@ -22,7 +22,6 @@ from fsw_under_test.attitude import quat
 
 ARCSEC = np.pi / 648_000.0
 QUATERNION_NORM_TOLERANCE = 1e-3
-ALIGNMENT_MATRICES = TRACKER_ALIGNMENT_MATRICES
 
 
 @dataclass(frozen=True)
@@ -80,7 +79,9 @@ def _correction(name: str, alignment_arcsec: tuple | None) -> np.ndarray | None:
     """exp(-A m_T) for a ground-calibrated misalignment; None for none (composing with exp(-0)
     would only renormalise)."""
     mis = np.asarray(alignment_arcsec or (0.0, 0.0, 0.0), float) * ARCSEC
-    return np.array(quat.from_rotvec(tuple((-(ALIGNMENT_MATRICES[name] @ mis)).tolist()))) if mis.any() else None
+    if not mis.any():
+        return None
+    return np.array(quat.from_rotvec(tuple((-(TRACKER_ALIGNMENT_MATRICES[name] @ mis)).tolist())))
 
 
 def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerParams) -> Measurements:
@@ -110,6 +111,6 @@ def decode_trackers(names: Sequence[str], records: np.ndarray, params: TrackerPa
 
 def _corrected(q_nom: np.ndarray, var: np.ndarray, name: str, params: TrackerParams) -> tuple[np.ndarray, np.ndarray]:
     """One tracker's q (ground-calibrated misalignment removed) and body-frame covariance."""
-    a, fix = ALIGNMENT_MATRICES[name], _correction(name, params.alignment_arcsec.get(name))
+    a, fix = TRACKER_ALIGNMENT_MATRICES[name], _correction(name, params.alignment_arcsec.get(name))
     q = quat.normalise_rows(q_nom) if fix is None else quat.mul_rows(q_nom, fix)
     return q, (a * var[:, None, :]) @ a.T

@@ -180,6 +180,33 @@ def test_fig9_two_phases_the_dip_rises_back_and_the_tail_holds_the_spin_low(ea_r
 
 
 @pytest.mark.slow
+def test_build47_holds_the_spin_below_the_command_on_average_and_build49_does_not(ea_runs):
+    """Fig 3's side of the command, as a level (no trend: the skip rate is constant). Build 4.7's
+    50 Hz rate takes a skipped message's 20 ms of angle over 10 ms; its rate loop (unity gain at
+    low frequency) slows the true spin by the excess, on average. Bracket from truth alone: each
+    skip whose pull and the pull before it follow no stale (Table 1: those two are rejected) adds
+    at least half a put of angle to its 20 ms cycle; none adds more than one put over the two
+    cycles its spike is flown (a cycle without a rate holds the last)."""
+    m49 = ea_runs["build49"][1]["metrics"]["spin_rate_offset_mean_deg_s"]
+    m47 = ea_runs["build47"][1]["metrics"]["spin_rate_offset_mean_deg_s"]
+    run = load(ea_runs["build47"][2] / "run.mcap")
+    t0 = run.batch.truths[0].second + 600                     # the profile's warm-up
+    stale = np.concatenate([t.pull_stale for t in run.batch.truths])
+    skip = np.concatenate([t.pull_skipped for t in run.batch.truths]) > 0
+    second = np.concatenate([np.full(len(t.pull_stale), t.second) for t in run.batch.truths])
+    accepted = skip.copy()
+    accepted[1:] &= ~stale[:-1]
+    accepted[2:] &= ~stale[:-2]
+    scored = second >= t0
+    span = float(second[scored].max() + 1 - t0)
+    lower = 0.01 * EA_SPIN_DEG_S * accepted[scored].sum() / span
+    upper = 0.04 * EA_SPIN_DEG_S * skip[scored].sum() / span
+    assert lower > 1e-5
+    assert -upper < m47 < -lower
+    assert abs(m49) < lower / 5
+
+
+@pytest.mark.slow
 def test_each_cycles_command_acts_on_the_next_cycle(ea_runs):
     """Lockstep: the motor torque the dynamics applied over cycle k + 1 is the WHEEL_CMD that
     answered CYCLE k (nothing near the wheels' limits here, so nothing is clipped)."""

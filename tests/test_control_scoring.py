@@ -20,7 +20,7 @@ from synthetic_control import START, ControlRun, control_batches, control_record
 
 CMD = EA_SPIN_DEG_S
 CONTROL_METRICS = {"control_cycles", "wheel_commands_missing", "spin_rate_dip_max_deg_s", "spin_rate_trend_deg_s_per_h",
-                   "bias_estimate_trend_deg_h_per_h", "spin_rate_after_command_mean_deg_s",
+                   "spin_rate_offset_mean_deg_s", "bias_estimate_trend_deg_h_per_h", "spin_rate_after_command_mean_deg_s",
                    "bias_estimate_after_command_deg_h", "pointing_error_max_deg", "wheel_momentum_max_nms",
                    "tcm_dv_error_mm_s", "tcm_burn_time_s", "tcm_burn_time_error_ms", "tcm_dv_fsw_mm_s"}
 
@@ -75,6 +75,8 @@ def test_trends_stop_at_the_bias_off_command_and_the_recovery_means_start_600_s_
                      bias_y=lambda t: 0.5 + 0.2 * t / 3600 if t < off else 0.0)
     _, m = _score(run, _setup(20.0, [Command(at_s=off, bias_estimation=False)]), size=100)
     assert m["spin_rate_trend_deg_s_per_h"] == pytest.approx(-3e-4, rel=1e-7)
+    # cycles in (20, 1000): the mean of -3e-4 t / 3600 over the cycle ends 20.02 .. 999.98
+    assert m["spin_rate_offset_mean_deg_s"] == pytest.approx(-3e-4 * (20.02 + 999.98) / 2 / 3600, rel=1e-9)
     assert m["bias_estimate_trend_deg_h_per_h"] == pytest.approx(0.2, rel=1e-9)
     assert m["spin_rate_after_command_mean_deg_s"] == pytest.approx(CMD, abs=1e-12)
     assert m["bias_estimate_after_command_deg_h"] == 0.0

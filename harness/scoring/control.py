@@ -8,6 +8,8 @@ deg/s; the command c is [closed_loop] ea_spin_deg_s; s = sign(c) (+1 for c = 0).
   spin_rate_dip_max_deg_s             max over EA cycles of s (c - w): positive = slower than commanded
   spin_rate_trend_deg_s_per_h         least-squares slope of w against MET (per hour), EA cycles
                                       in [t0, first bias_estimation = false command or end)
+  spin_rate_offset_mean_deg_s         mean of w - c over the same cycles: the level the spin holds
+                                      (negative = slower than commanded on average, Fig 3's side)
   bias_estimate_trend_deg_h_per_h     the same of FSW_ATTITUDE bias y (deg/h) against its epoch
   spin_rate_after_command_mean_deg_s  mean w over EA cycles from RECOVERY_S after that command
   bias_estimate_after_command_deg_h   mean bias y over the same window (only with that command)
@@ -66,7 +68,7 @@ class ControlScore:
         self._answered: set[int] = set()    # keys answered before their truth came in
         self.dip = self.pointing = self.momentum = -math.inf
         self.spin_trend, self.bias_trend = LinearTrend(1), LinearTrend(1)
-        self.spin_after, self.bias_after = _Mean(), _Mean()
+        self.spin_after, self.bias_after, self.spin_offset = _Mean(), _Mean(), _Mean()
         self.burn = BurnScore(timeline.first_burn(t0))
 
     def add(self, b: RecordBatch, rows: np.ndarray, attitude: np.ndarray) -> None:
@@ -85,6 +87,7 @@ class ControlScore:
         self.momentum = _max(self.momentum, np.linalg.norm(rows["wheel_momentum"][scored], axis=1))
         trend = ea & (met < self.timeline.trend_until())
         self.spin_trend.add(met[trend], w[trend] - self.cmd)          # offset: better conditioned sums
+        self.spin_offset.add(w[trend] - self.cmd)
         after = self.timeline.recovery_from()
         if after is not None:
             self.spin_after.add(w[ea & (met >= after)])
@@ -130,6 +133,7 @@ class ControlScore:
         m = {"control_cycles": self.cycles, "wheel_commands_missing": self.missing + len(self._need),
              "spin_rate_dip_max_deg_s": finite(self.dip),
              "spin_rate_trend_deg_s_per_h": self._per_hour(self.spin_trend),
+             "spin_rate_offset_mean_deg_s": self.spin_offset.value(),
              "bias_estimate_trend_deg_h_per_h": self._per_hour(self.bias_trend),
              "pointing_error_max_deg": finite(self.pointing), "wheel_momentum_max_nms": finite(self.momentum)}
         if self.timeline.bias_off_met is not None:

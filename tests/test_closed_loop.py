@@ -126,10 +126,10 @@ def bursts(run) -> list[tuple[float, float]]:
 
 
 @pytest.mark.slow
-def test_ea_closed_loop_fails_build47_on_the_dip_and_the_bias_and_passes_build49(ea_runs):
+def test_ea_closed_loop_fails_build47_on_the_dip_the_bias_and_the_spin_level_and_passes_build49(ea_runs):
     done, summary, _ = ea_runs["build47"]
     assert done.returncode == 1, done.stdout + done.stderr
-    assert failed(summary, EA) >= {"spin_rate_dip_max_deg_s", "bias_error_max_deg_h"}
+    assert failed(summary, EA) >= {"spin_rate_dip_max_deg_s", "bias_error_max_deg_h", "spin_rate_offset_mean_deg_s"}
     for c in summary["criteria"]:
         if not c["passed"]:
             assert c["name"] in done.stdout

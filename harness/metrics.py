@@ -127,7 +127,7 @@ METRICS: dict[str, Metric] = {
     "spin_rate_trend_deg_s_per_h": Metric("deg/s/h", "least-squares slope of the true spin rate, EA cycles from "
                                           "the warm-up to the first bias-estimation-off command (Fig 3's decrease)"),
     "spin_rate_offset_mean_deg_s": Metric("deg/s", "mean true spin rate minus the command, same cycles (negative: "
-                                          "slower than commanded on average, Fig 3's side of the command)"),
+                                          "slower than commanded on average; docs/FIGS_2_3.md)"),
     "bias_estimate_trend_deg_h_per_h": Metric("deg/h/h", "least-squares slope of the FSW's Y bias estimate "
                                               "(FSW_ATTITUDE), same window (Fig 2's growth)"),
     "spin_rate_after_command_mean_deg_s": Metric("deg/s", "mean true spin rate, EA cycles from 600 s after the "

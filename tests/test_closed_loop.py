@@ -181,7 +181,7 @@ def test_fig9_two_phases_the_dip_rises_back_and_the_tail_holds_the_spin_low(ea_r
 
 @pytest.mark.slow
 def test_build47_holds_the_spin_below_the_command_on_average_and_build49_does_not(ea_runs):
-    """Fig 3's side of the command, as a level (no trend: the skip rate is constant). Build 4.7's
+    """The spin's level (no trend: the skip rate is constant; docs/FIGS_2_3.md). Build 4.7's
     50 Hz rate takes a skipped message's 20 ms of angle over 10 ms; its rate loop (unity gain at
     low frequency) slows the true spin by the excess, on average. Bracket from truth alone: each
     skip whose pull and the pull before it follow no stale (Table 1: those two are rejected) adds

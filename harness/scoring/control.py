@@ -9,7 +9,7 @@ deg/s; the command c is [closed_loop] ea_spin_deg_s; s = sign(c) (+1 for c = 0).
   spin_rate_trend_deg_s_per_h         least-squares slope of w against MET (per hour), EA cycles
                                       in [t0, first bias_estimation = false command or end)
   spin_rate_offset_mean_deg_s         mean of w - c over the same cycles: the level the spin holds
-                                      (negative = slower than commanded on average, Fig 3's side)
+                                      (negative = slower than commanded on average)
   bias_estimate_trend_deg_h_per_h     the same of FSW_ATTITUDE bias y (deg/h) against its epoch
   spin_rate_after_command_mean_deg_s  mean w over EA cycles from RECOVERY_S after that command
   bias_estimate_after_command_deg_h   mean bias y over the same window (only with that command)

@@ -1,20 +1,26 @@
 """The C example FSW (examples/c_fsw) against icd's own Endpoint over a pty pair."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from icd.framing import Frame, make_framing
-from icd.messages import (READY_SECOND, SAMPLE_NEW, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID, Ack,
-                          FswSample, FswSecond, Hello, ImuMessage, ImuPull, Stop, Sync, TrackerMessage)
+from icd.messages import (MODE_EA, READY_SECOND, SAMPLE_NEW, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID, Ack,
+                          Cycle, FswSample, FswSecond, GroundCommand, Hello, ImuMessage, ImuPull, Stop,
+                          SunSensorMessage, Sync, TrackerMessage, WheelCommand, WheelTach)
 from icd.transport import Endpoint, SerialTransport, open_pty_pair
+from run_tables import load
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "c_fsw"
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "c_fsw"
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
                                 reason="gcc/make not installed")
 NEW, STALE, SKIP, TAG = SAMPLE_NEW, SAMPLE_STALE, SAMPLE_SKIPPED, SAMPLE_TAG_VALID
@@ -94,3 +100,56 @@ def test_protocol(link):
     assert recv_until(harness, Ack(12)) == [Ack(12)]
     assert proc.wait(5) == 0
     assert harness.corrupted == 0
+
+
+def test_closed_loop_contract_one_wheel_command_per_cycle(link):
+    """docs/ICD.md section 6: each CYCLE(n, j) answered by WHEEL_CMD(n, j) (this example: zero
+    torque); the cycle's Sun sensor, tachometer and ground command frames are known messages."""
+    harness, proc = link
+    recv_until(harness, Ack(READY_SECOND))
+    for j in range(3):
+        harness.send(pull(2 * j, 20.0 + 0.02 * j + 0.01, 2_500 * (2 * j)))
+        harness.send(pull(2 * j + 1, 20.0 + 0.02 * j + 0.02, 2_500 * (2 * j + 1)))
+        if j == 1:
+            harness.send(GroundCommand(0, 1, 20.03, (0.0, 0.0, 0.0)))
+        harness.send(SunSensorMessage(j, 1, 100, -200))
+        harness.send(WheelTach(j, (1, 2, 3, 4), (0.0, 0.0, 0.0, 0.0)))
+        harness.send(Cycle(20, j))
+        assert recv_until(harness, WheelCommand(20, j, MODE_EA, (0.0, 0.0, 0.0, 0.0)))[-1].cycle == j
+    harness.send(Sync(20))
+    second = recv_until(harness, Ack(20))[-2]
+    assert (second.messages, second.frames_corrupted, second.frames_lost) == (6, 0, 0)
+    harness.send(Stop(21))
+    assert recv_until(harness, Ack(21)) == [Ack(21)]
+    assert proc.wait(5) == 0
+
+
+def test_hil_runs_a_closed_loop_profile_with_the_c_fsw(binary, tmp_path):
+    """End to end through `hil run`: every cycle answered in lockstep, and the dynamics applied
+    exactly the torques the C FSW sent (none) in every cycle (truth)."""
+    profile = tmp_path / "coast.toml"
+    profile.write_text('''[run]
+name = "coast"
+duration_s = 12.0
+[scoring]
+warmup_s = 2.0
+[imu_clock]
+rate_error_ppm = -50.0
+[[motion.segments]]
+duration_s = 1.0e9
+rate_deg_s = [0.0, 0.028571428571428571, 0.0]
+[closed_loop]
+ea_spin_deg_s = 0.028571428571428571
+''')
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(profile), "--fsw", "external",
+                           "--fsw-cmd", str(binary), "--out", str(out), "--no-progress", "--no-figures"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode in (0, 1), done.stdout + done.stderr       # no criteria: not broken
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert (m["control_cycles"], m["wheel_commands_missing"], m["frames_corrupted"]) == (10 * 50, 0, 0)
+    run = load(out / "run.mcap")
+    commands = np.concatenate([r.wheel_cmds for r in run.batch.records if len(r.wheel_cmds)])
+    applied = np.concatenate([t.control for t in run.batch.truths])["wheel_torque"]
+    assert len(commands) == len(applied) == 12 * 50
+    assert not np.any(commands["torque"]) and not np.any(applied)

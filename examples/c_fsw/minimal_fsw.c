@@ -4,7 +4,8 @@
  * every message ending in its own CRC-16/CCITT-FALSE. Protocol: Hello, Ack(READY); per Sync(n)
  * one FswSample per ImuPull seen (new/stale/skipped from the IMU time tag, time tag = pull MET,
  * no rate - the Build 4.7 tagging), FswSecond(n), Ack(n); Stop(n) -> Ack(n), exit 0.
- * Only libc. Build: make (or cc -O2 -o minimal_fsw minimal_fsw.c). Run with HIL_SERIAL_URL=<tty>.
+ * Closed loop (docs/ICD.md section 6): one WheelCmd(n, j) per Cycle(n, j), here zero torque
+ * (the spacecraft coasts): put a control law in on_cycle(). Only libc. Build: make (or cc -O2 -o minimal_fsw minimal_fsw.c). Run with HIL_SERIAL_URL=<tty>.
  */
 #include <errno.h>
 #include <fcntl.h>
@@ -17,8 +18,11 @@
 #include <unistd.h>
 
 enum { ID_IMU_PULL = 0x100, ID_SYNC = 0x7F0, ID_ACK = 0x7F1, ID_HELLO = 0x7F2, ID_STOP = 0x7F3,
-       ID_FSW_SAMPLE = 0x200, ID_FSW_SECOND = 0x210 };
-enum { SIZE_IMU_PULL = 38, SIZE_IMU = 24, SIZE_SECOND = 6, SIZE_AST = 34 };
+       ID_FSW_SAMPLE = 0x200, ID_FSW_SECOND = 0x210,
+       ID_SUN = 0x120, ID_TACH = 0x130, ID_GROUND = 0x150, ID_CYCLE = 0x7F4, ID_WHEEL_CMD = 0x300 };
+enum { SIZE_IMU_PULL = 38, SIZE_IMU = 24, SIZE_SECOND = 6, SIZE_AST = 34,
+       SIZE_SUN = 8, SIZE_TACH = 28, SIZE_GROUND = 26, SIZE_CYCLE = 7, SIZE_WHEEL_CMD = 24 };
+enum { MODE_EA = 0 };
 enum { SAMPLE_NEW = 0x01, SAMPLE_STALE = 0x02, SAMPLE_SKIPPED = 0x04, SAMPLE_TAG_VALID = 0x20 };
 #define READY_SECOND 0xFFFFFFFFu
 #define COUNTS_PER_MESSAGE 2500u
@@ -98,7 +102,7 @@ static void send_u32(uint16_t id, uint32_t v) { uint8_t m[6]; put_u(m, v, 4); se
 /* One delimited chunk: the whole of it, or a frame at its tail (garbage ahead of a frame).
  * Returns the raw length (id + message + link CRC) or -1. */
 static long unframe(const uint8_t *chunk, size_t n, uint8_t *raw) {
-    static const size_t sizes[] = {38, 34, 6, 26, 32, 36};
+    static const size_t sizes[] = {38, 34, 6, 26, 32, 36, 8, 28, 7};   /* messages either way */
     long len = cobs_decode(chunk, n, raw);
     if (len >= 4 && check(raw, (size_t)len)) return len;
     for (size_t i = 0; i < sizeof sizes / sizeof *sizes; i++) {
@@ -151,18 +155,40 @@ static void on_sync(uint32_t second) {
     n_samples = 0; messages_in_second = 0;
 }
 
+/* Closed loop: the answer to Cycle(second, cycle), torques applied over the next cycle. */
+static void on_cycle(uint32_t second, uint8_t cycle) {
+    uint8_t m[SIZE_WHEEL_CMD], *p = m;
+    p = put_u(p, second, 4);
+    *p++ = cycle; *p++ = MODE_EA;
+    for (int k = 0; k < 4; k++) p = put_f32(p, 0.0f);          /* motor torque, N m: none */
+    send_msg(ID_WHEEL_CMD, m, sizeof m);
+}
+
+static size_t expected_size(uint16_t id) {
+    switch (id) {
+    case ID_IMU_PULL: return SIZE_IMU_PULL;
+    case ID_SYNC: case ID_STOP: return SIZE_SECOND;
+    case 0x110: case 0x111: return SIZE_AST;
+    case ID_SUN: return SIZE_SUN;
+    case ID_TACH: return SIZE_TACH;
+    case ID_GROUND: return SIZE_GROUND;
+    case ID_CYCLE: return SIZE_CYCLE;
+    default: return 0;
+    }
+}
+
 /* Returns 1 when Stop has been answered. */
 static int on_message(const uint8_t *raw, long len) {
     uint16_t id = get_u16(raw);
     const uint8_t *m = raw + 2;
     size_t n = (size_t)len - 4;
-    size_t want = id == ID_IMU_PULL ? SIZE_IMU_PULL : id == ID_SYNC || id == ID_STOP ? SIZE_SECOND
-                : id == 0x110 || id == 0x111 ? SIZE_AST : 0;
+    size_t want = expected_size(id);
     if (want == 0 || n != want || !check(m, n)) { corrupted++; return 0; }
     if (id == ID_IMU_PULL) on_pull(m);
     else if (id == ID_SYNC) on_sync(get_u32(m));
+    else if (id == ID_CYCLE) on_cycle(get_u32(m), m[4]);
     else if (id == ID_STOP) { send_u32(ID_ACK, get_u32(m)); return 1; }
-    return 0;                                                   /* trackers: not used here */
+    return 0;                                         /* trackers, Sun sensor, tachs, ground: not used here */
 }
 
 static void open_link(const char *path) {

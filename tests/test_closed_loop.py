@@ -12,7 +12,6 @@ each test waits for the runs it reads, and the real-time test waits for all of t
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -266,11 +265,22 @@ def test_replay_refuses_a_closed_loop_recording(tcm_runs, tmp_path):
     assert done.returncode == 2 and "closed-loop recording cannot be replayed" in done.stderr
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None, reason="gcc/make not installed")
+OPEN_LOOP_FSW = """import sys
+sys.path.insert(0, {root!r})
+from fsw_under_test import build49
+from fsw_under_test.runtime import fsw_params, main
+fsw = build49.from_params(fsw_params())
+fsw.control = None                      # an open-loop FSW: it answers SYNC, never CYCLE
+main(fsw)
+"""
+
+
 def test_an_open_loop_fsw_in_a_closed_loop_profile_is_a_dead_link_naming_the_command(quiet_host, tmp_path):
-    """The C example answers SYNC only: the harness waits for WHEEL_CMD, then ends the run (exit 3)."""
-    subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "c_fsw"), f"O={tmp_path}", "CC=gcc"], check=True)
-    result = run(load_profile(TCM), RunOptions(fsw=str(tmp_path / "minimal_fsw"), out_dir=tmp_path / "run",
+    """Build 4.9 without its control task answers SYNC only: the harness waits for WHEEL_CMD, then
+    ends the run (exit 3)."""
+    script = tmp_path / "open_loop_fsw.py"
+    script.write_text(OPEN_LOOP_FSW.format(root=str(ROOT)))
+    result = run(load_profile(TCM), RunOptions(fsw=f"{sys.executable} {script}", out_dir=tmp_path / "run",
                                                progress=False, figures=False, ack_timeout_s=2.0))
     assert result.exit_code == 3 and "WHEEL_CMD(10000, cycle 0)" in result.broken_detail, result.broken_detail
 

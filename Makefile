@@ -13,6 +13,10 @@ test:
 bench:
 	$(PY) bench/realtime_factor.py --duration 3600
 	$(PY) bench/realtime_factor.py --profile profiles/ea_closed_loop.toml --duration 3600 --link serial canfd --fsw build47 build49
+	@# the closed loop's harness alone: the C example FSW answers each cycle at almost no cost
+	if command -v cc >/dev/null; then $(MAKE) -s -C examples/c_fsw && $(PY) bench/realtime_factor.py \
+		--profile profiles/ea_closed_loop.toml --duration 1200 --link serial --fsw examples/c_fsw/minimal_fsw; \
+		else echo "no C compiler: the closed loop's harness-alone line is left out"; fi
 	$(PY) bench/closed_loop_cost.py
 	$(PY) bench/fsw_cost.py
 	$(PY) bench/link_throughput.py

@@ -58,7 +58,7 @@ def _rotation(euler):
 
 def __getattr__(name: str):
     if name == "TRACKER_ALIGNMENTS":
-        value = {name: _rotation(euler) for name, euler in _TRACKER_EULER.items()}
+        value = {tracker: _rotation(euler) for tracker, euler in _TRACKER_EULER.items()}
     elif name == "SUN_SENSOR_ALIGNMENT":
         value = _rotation(_SUN_EULER)        # R_BS
     else:

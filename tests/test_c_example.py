@@ -1,17 +1,18 @@
 """The C example FSW (examples/c_fsw) against icd's own Endpoint over a pty pair."""
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from harness.options import RunOptions
+from harness.profile import load_profile
+from harness.runner import run
 from icd.framing import Frame, make_framing
 from icd.messages import (MODE_EA, READY_SECOND, SAMPLE_NEW, SAMPLE_SKIPPED, SAMPLE_STALE, SAMPLE_TAG_VALID, Ack,
                           Cycle, FswSample, FswSecond, GroundCommand, Hello, ImuMessage, ImuPull, Stop,
@@ -19,8 +20,7 @@ from icd.messages import (MODE_EA, READY_SECOND, SAMPLE_NEW, SAMPLE_SKIPPED, SAM
 from icd.transport import Endpoint, SerialTransport, open_pty_pair
 from run_tables import load
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "examples" / "c_fsw"
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "c_fsw"
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
                                 reason="gcc/make not installed")
 NEW, STALE, SKIP, TAG = SAMPLE_NEW, SAMPLE_STALE, SAMPLE_SKIPPED, SAMPLE_TAG_VALID
@@ -141,15 +141,13 @@ rate_deg_s = [0.0, 0.028571428571428571, 0.0]
 [closed_loop]
 ea_spin_deg_s = 0.028571428571428571
 ''')
-    out = tmp_path / "out"
-    done = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(profile), "--fsw", "external",
-                           "--fsw-cmd", str(binary), "--out", str(out), "--no-progress", "--no-figures"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert done.returncode in (0, 1), done.stdout + done.stderr       # no criteria: not broken
-    m = json.loads((out / "summary.json").read_text())["metrics"]
+    result = run(load_profile(profile), RunOptions(fsw=str(binary), out_dir=tmp_path / "out", progress=False,
+                                                   figures=False))
+    assert not result.broken, result.broken_detail
+    m = result.summary.metrics
     assert (m["control_cycles"], m["wheel_commands_missing"], m["frames_corrupted"]) == (10 * 50, 0, 0)
-    run = load(out / "run.mcap")
-    commands = np.concatenate([r.wheel_cmds for r in run.batch.records if len(r.wheel_cmds)])
-    applied = np.concatenate([t.control for t in run.batch.truths])["wheel_torque"]
+    recording = load(result.outputs["mcap"])
+    commands = np.concatenate([r.wheel_cmds for r in recording.batch.records if len(r.wheel_cmds)])
+    applied = np.concatenate([t.control for t in recording.batch.truths])["wheel_torque"]
     assert len(commands) == len(applied) == 12 * 50
     assert not np.any(commands["torque"]) and not np.any(applied)

@@ -86,8 +86,9 @@ class ControlScore:
         self.pointing = _max(self.pointing, rows["sun_error"][ea])
         self.momentum = _max(self.momentum, np.linalg.norm(rows["wheel_momentum"][scored], axis=1))
         trend = ea & (met < self.timeline.trend_until())
-        self.spin_trend.add(met[trend], w[trend] - self.cmd)          # offset: better conditioned sums
-        self.spin_offset.add(w[trend] - self.cmd)
+        offset = w[trend] - self.cmd
+        self.spin_trend.add(met[trend], offset)          # the offset, not w: better conditioned sums
+        self.spin_offset.add(offset)
         after = self.timeline.recovery_from()
         if after is not None:
             self.spin_after.add(w[ea & (met >= after)])

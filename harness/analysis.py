@@ -15,7 +15,9 @@ from harness.dispersions import disperse
 from harness.scoring.faults import injected_faults
 from harness.scoring.notes import CalibrationGap
 
-BATCH_FRAMES = 128
+# Scored in one go while the FSW drains what is in flight (writer.BATCH_FRAMES): 16 frames keep
+# the burst short; the sums' grouping changes metrics at the 1e-12 level only.
+BATCH_FRAMES = 16
 
 
 def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:

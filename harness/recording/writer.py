@@ -41,7 +41,9 @@ from icd.messages import QUATERNION_LSB, FswAttitude
 LIBRARY = "messenger-hil recorder"
 FLUSH_WALL_S = 0.7      # plus a batch's BATCH_WALL_S: a crash loses under a second of wall time
 CHUNK_BYTES = 4 << 20
-BATCH_FRAMES = 32
+# A batch is written in one go, the FSW waiting meanwhile once the ~4 s of downlink a pty holds
+# are done: 4 frames keep that burst shorter than the work in flight (32: -10 to -15 % real time).
+BATCH_FRAMES = 4
 BATCH_WALL_S = 0.25
 PROFILE_KEYS = {"profile_text": "toml", "profile_path": "path", "profile_name": "name"}
 

@@ -15,9 +15,10 @@ from harness.dispersions import disperse
 from harness.scoring.faults import injected_faults
 from harness.scoring.notes import CalibrationGap
 
-# Scored in one go while the FSW drains what is in flight (writer.BATCH_FRAMES): 16 frames keep
-# the burst short; the sums' grouping changes metrics at the 1e-12 level only.
-BATCH_FRAMES = 16
+# A batch is scored in one go (~2 ms) while the FSW works on the ~2.6 ms of frames in flight
+# (writer.BATCH_FRAMES); 128 frames took ~8 ms and starved it. Regrouping the sums moves metrics
+# at the 1e-12 level only.
+BATCH_FRAMES = 32
 
 
 def scoring_setup(profile: Profile, metadata: dict[str, str]) -> ScoringSetup:

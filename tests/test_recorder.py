@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from mcap.reader import make_reader
 
-from harness.recording import Frames, RunReader, RunRecorder, SecondRecord
+from harness.recording import Frames, RunReader, RunRecorder, SecondRecord, writer
 from harness.recording.blocks import ENCODING, BlockLayout
 from harness.recording.layout import BLOCK_TOPICS, FRAMES
 from icd.bulk import to_records
@@ -80,6 +80,28 @@ def test_round_trip_every_field_and_the_metadata(tmp_path):
     assert [(e.kind, e.details) for e in reader.events] == [("stopped", {"second": START + 69})]
     assert reader.metadata["fsw"] == "build49" and reader.metadata["profile_text"] == META["profile_text"]
     assert set(reader.versions) == {"python", "numpy", "python-can", "mcap", "messenger-hil"}
+
+
+def test_a_full_batch_is_written_a_step_per_later_write_and_reads_back_whole(tmp_path, monkeypatch):
+    """No write() carries a whole batch (its ~5 ms in one go would starve the FSW, docs/PERFORMANCE.md):
+    the MCAP messages a batch adds are spread over the writes after it, and every record still
+    reads back, the last batch's too (close() writes what is left)."""
+    path, added = tmp_path / "run.mcap", []
+    written = [full_record(START + k) for k in range(3 * writer.BATCH_FRAMES)]
+    with RunRecorder(path, META) as rec:
+        add = rec._add
+        monkeypatch.setattr(rec, "_add", lambda *a: (added.append(len(per_write)), add(*a)))
+        per_write = []
+        for r in written:
+            per_write.append(r.second)
+            rec.write(r)
+    counts = np.bincount(added, minlength=len(written) + 1)[:len(written)]
+    one_batch = counts[writer.BATCH_FRAMES:2 * writer.BATCH_FRAMES].sum()   # the first batch, all of it
+    assert one_batch > 8 * writer.BATCH_FRAMES and counts.max() <= one_batch / 3, (counts.max(), one_batch)
+    back = list(RunReader(path).records())
+    assert [b.second for b in back] == [r.second for r in written]
+    for a, b in zip(written, back):
+        assert_same(a, b)
 
 
 def decode_block(schema: dict, data: bytes) -> tuple[int, list[int], list[dict]]:

@@ -3,8 +3,9 @@
 Records are gathered into batches of up to BATCH_FRAMES consecutive frames (or BATCH_WALL_S of
 wall time, whichever comes first) and each batch is written as one record block per bulk topic
 (harness.recording.blocks: its header says which rows belong to which frame) followed by the
-low-rate JSON rows of its frames, each with its frame's MET second as MCAP `sequence`. Chunks
-end only between batches, at the first after FLUSH_WALL_S of wall time or CHUNK_BYTES of data,
+low-rate JSON rows of its frames, each with its frame's MET second as MCAP `sequence`; a full
+batch is written a step at a time over the next frames' write() calls. Chunks end only between
+batches, at the first after FLUSH_WALL_S of wall time or CHUNK_BYTES of data,
 and are handed to the OS then: a harness killed without close() loses at most about a second of
 wall time (which at any speed above 1x holds more than a second of MET).
 log_time and publish_time are MESSENGER's launch epoch plus MET, in ns (harness.recording.timebase:
@@ -41,9 +42,10 @@ from icd.messages import QUATERNION_LSB, FswAttitude
 LIBRARY = "messenger-hil recorder"
 FLUSH_WALL_S = 0.7      # plus a batch's BATCH_WALL_S: a crash loses under a second of wall time
 CHUNK_BYTES = 4 << 20
-# A batch is written in one go, the FSW waiting meanwhile once the ~4 s of downlink a pty holds
-# are done: 4 frames keep that burst shorter than the work in flight (32: -10 to -15 % real time).
-BATCH_FRAMES = 4
+# A full batch is written a step at a time over the next frames' write() calls: in one go its
+# ~5 ms would outlast the ~4 s of downlink a pty holds (~2.6 ms of FSW work) and starve the FSW.
+BATCH_FRAMES = 32
+JSON_ROWS_STEP = 8          # frames' JSON rows per step
 BATCH_WALL_S = 0.25
 PROFILE_KEYS = {"profile_text": "toml", "profile_path": "path", "profile_name": "name"}
 
@@ -101,6 +103,7 @@ class RunRecorder:
         self._last_flush = time.monotonic()
         self._batch: list[SecondRecord] = []
         self._batch_started = 0.0
+        self._writing: Iterator[bool] | None = None   # the full batch being written, a step per write()
         self._closed = False
         self.events: list[Event] = []            # as the reader will read them back
 
@@ -135,45 +138,71 @@ class RunRecorder:
 
     # --- records ------------------------------------------------------------------------
     def write(self, record: SecondRecord) -> None:
-        """One major frame; written with its batch (at the latest BATCH_WALL_S from now)."""
+        """One major frame; written with its batch (at the latest BATCH_WALL_S from now). A full
+        batch is written a step at a time, one step per later write() (see BATCH_FRAMES)."""
         if not self._batch:
             self._batch_started = time.monotonic()
         elif record.second != self._batch[-1].second + 1:
             self._write_batch()
             self._batch_started = time.monotonic()
         self._batch.append(record)
+        if self._writing is not None and next(self._writing, None) is None:
+            self._writing = None
         if len(self._batch) >= BATCH_FRAMES:
-            self._write_batch()
-        self.tick()
+            self._finish_writing()
+            self._writing = self._batch_steps(RecordBatch(self._batch))
+            self._batch = []
+        self._due()
 
     def tick(self) -> None:
         """Write the batch and close the chunk when they are due (the run loop calls this while it
         waits too, so a stalled FSW does not hold back what has been recorded)."""
+        self._finish_writing()
+        self._due()
+
+    def _due(self) -> None:
         if self._batch and time.monotonic() - self._batch_started >= BATCH_WALL_S:
             self._write_batch()
         self._maybe_flush()
 
+    def _finish_writing(self) -> None:
+        if self._writing is not None:
+            for _ in self._writing:
+                pass
+            self._writing = None
+
     def _write_batch(self) -> None:
-        if not self._batch:
-            return
-        b, self._batch = RecordBatch(self._batch), []
+        """Everything gathered, now: the batch being written, then the one being gathered."""
+        self._finish_writing()
+        if self._batch:
+            b, self._batch = RecordBatch(self._batch), []
+            for _ in self._batch_steps(b):
+                pass
+
+    def _batch_steps(self, b: RecordBatch) -> Iterator[bool]:
+        """Write one batch: its blocks, then its frames' JSON rows, yielding between parts
+        (each well under a millisecond) so that the run loop can serve the link in between."""
         first = b.records[0].second
         per = lambda get: [len(get(r)) for r in b.records]          # noqa: E731  rows per frame
         truth_rows = iter(self._truth(b, first) if b.truths else [])
+        yield True
         for topic, direction in (("/bus/down/frames", "down"), ("/bus/up/frames", "up")):
             self._frames(topic, [getattr(r, direction) for r in b.records], first)
+            yield True
         self._block("/bus/imu_pull", BLOCK_TOPICS["/bus/imu_pull"], first, per(lambda r: r.pulls), b.pulls)
         for name in ("ast1", "ast2"):
             if any(name in r.trackers for r in b.records):
                 self._block(f"/bus/{name}", BLOCK_TOPICS[f"/bus/{name}"], first,
                             per(lambda r: r.trackers.get(name, ())), b.trackers(name))
+        yield True
         sample_counts = per(lambda r: r.samples)
         self._block("/fsw/sample", BLOCK_TOPICS["/fsw/sample"], first, sample_counts, b.samples)
         self._block("/run/pacing", BLOCK_TOPICS["/run/pacing"], first, per(lambda r: r.pacing), b.pacing)
         self._closed_loop(b, first)
         envelopes = (fv.sample_envelopes([r.second for r in b.records], sample_counts, b.samples) if len(b.samples)
                      else [None] * len(b.records))
-        for r, envelope in zip(b.records, envelopes):
+        yield True
+        for k, (r, envelope) in enumerate(zip(b.records, envelopes), 1):
             if r.truth is not None:
                 self._truth_rows(r, *next(truth_rows))
             for topic, met, message in r.messages:
@@ -182,6 +211,8 @@ class RunRecorder:
                 self._json(SAMPLE_ENVELOPE, "fsw.sample_envelope",
                            lambda: object_schema("fsw.sample_envelope", fv.ENVELOPE_COLS), r.second + 1.0, r.second,
                            envelope)
+            if k % JSON_ROWS_STEP == 0:
+                yield True
 
     def _closed_loop(self, b: RecordBatch, first: int) -> None:
         """The closed loop's blocks, only in runs that have them (open-loop recordings are unchanged)."""

@@ -22,7 +22,7 @@ from harness.recording.blocks import ENCODING, BlockLayout
 from harness.recording.layout import BLOCK_TOPICS, FRAMES
 from icd.bulk import to_records
 from icd.messages import Ack, FswAttitude, FswSample, FswSecond, Hello, ImuMessage, ImuPull, Sync, TrackerMessage
-from synthetic_runs import META, START, Synthetic, record, records
+from synthetic_runs import META, START, Synthetic, records
 
 ROOT = Path(__file__).resolve().parents[1]
 IMU = ImuMessage(7, 0xFF, 2, 12_345, (1, 2, 65_535, 4), (5, 6, 7, 8))

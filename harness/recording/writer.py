@@ -30,7 +30,7 @@ from harness.recording import foxglove_view as fv
 from harness.recording.blocks import ENCODING, BlockLayout
 from harness.recording.json_rows import (EVENT_COLS, EVENT_EXTRA, SECOND_COLS, MessageEncoder, Raw, json_safe,
                                          message_schema, num, object_schema)
-from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, FSW_TF, MESSAGE_TOPICS, RUN_LOG, SAMPLE_ENVELOPE,
+from harness.recording.layout import (BLOCK_TOPICS, EVENTS, FRAMES, FSW_TF, RUN_LOG, SAMPLE_ENVELOPE,
                                       TRUTH_ATTITUDE, TRUTH_CONTROL, TRUTH_MESSAGES, TRUTH_PULLS, TRUTH_SECOND,
                                       TRUTH_TF, TRUTH_TRACKERS)
 from harness.recording.batch import RecordBatch, cat_records

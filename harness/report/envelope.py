@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-MAX_BINS = 10_000
+# Five bins per pixel of the widest figure (10 in at 80 dpi): more show nothing more, and their
+# rendering made a long run's report peak ~25 MB above an hour's (4,000 -> 10,000 bins).
+MAX_BINS = 4_000
 
 
 class Envelope:

@@ -86,14 +86,13 @@ def test_a_full_batch_is_written_a_step_per_later_write_and_reads_back_whole(tmp
     """No write() carries a whole batch (its ~5 ms in one go would starve the FSW, docs/PERFORMANCE.md):
     the MCAP messages a batch adds are spread over the writes after it, and every record still
     reads back, the last batch's too (close() writes what is left)."""
-    path, added = tmp_path / "run.mcap", []
+    path, added, writes = tmp_path / "run.mcap", [], []
     written = [full_record(START + k) for k in range(3 * writer.BATCH_FRAMES)]
     with RunRecorder(path, META) as rec:
         add = rec._add
-        monkeypatch.setattr(rec, "_add", lambda *a: (added.append(len(per_write)), add(*a)))
-        per_write = []
+        monkeypatch.setattr(rec, "_add", lambda *a: (added.append(len(writes)), add(*a)))   # by the write() it is in
         for r in written:
-            per_write.append(r.second)
+            writes.append(r.second)
             rec.write(r)
     counts = np.bincount(added, minlength=len(written) + 1)[:len(written)]
     one_batch = counts[writer.BATCH_FRAMES:2 * writer.BATCH_FRAMES].sum()   # the first batch, all of it

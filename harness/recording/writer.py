@@ -149,9 +149,7 @@ class RunRecorder:
         if self._writing is not None and next(self._writing, None) is None:
             self._writing = None
         if len(self._batch) >= BATCH_FRAMES:
-            self._finish_writing()
-            self._writing = self._batch_steps(RecordBatch(self._batch))
-            self._batch = []
+            self._start_writing()
         self._due()
 
     def tick(self) -> None:
@@ -165,6 +163,12 @@ class RunRecorder:
             self._write_batch()
         self._maybe_flush()
 
+    def _start_writing(self) -> None:
+        """The gathered batch becomes the one being written (the previous one finished first)."""
+        self._finish_writing()
+        self._writing = self._batch_steps(RecordBatch(self._batch))
+        self._batch = []
+
     def _finish_writing(self) -> None:
         if self._writing is not None:
             for _ in self._writing:
@@ -173,11 +177,9 @@ class RunRecorder:
 
     def _write_batch(self) -> None:
         """Everything gathered, now: the batch being written, then the one being gathered."""
-        self._finish_writing()
         if self._batch:
-            b, self._batch = RecordBatch(self._batch), []
-            for _ in self._batch_steps(b):
-                pass
+            self._start_writing()
+        self._finish_writing()
 
     def _batch_steps(self, b: RecordBatch) -> Iterator[bool]:
         """Write one batch: its blocks, then its frames' JSON rows, yielding between parts
